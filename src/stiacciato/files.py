@@ -1,0 +1,90 @@
+"""Atomic writes: an output is either the old file or the whole new one, never half of either."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from .errors import StiacciatoError
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """Yield a temporary path beside `path`; rename it over `path` only if the block succeeds."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        with open(tmp_path, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp_path, path)
+    finally:
+        if tmp_path.exists():
+            tmp_path.unlink()
+
+
+def write_bytes(path: str | Path, data: bytes) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+
+
+def write_text(path: str | Path, text: str) -> None:
+    write_bytes(path, text.encode("utf-8"))
+
+
+def write_json(path: str | Path, obj: Any) -> None:
+    write_text(path, json.dumps(obj, indent=2, default=_json_default) + "\n")
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def write_npy(path: str | Path, array: np.ndarray) -> None:
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.save(fh, array)
+
+
+def write_image(path: str | Path, image: np.ndarray) -> None:
+    """Write any image OpenCV encodes (8 or 16 bit PNG); the format follows the suffix."""
+    path = Path(path)
+    ok, buf = cv2.imencode(path.suffix or ".png", image)
+    if not ok:
+        raise StiacciatoError("could not encode image", file=path)
+    write_bytes(path, buf.tobytes())
+
+
+def write_png16(path: str | Path, g: np.ndarray) -> None:
+    """Grey G in [0, 1] as a 16-bit PNG, 65535·G rounded (the spec's heightmap.png)."""
+    u16 = np.rint(np.clip(g, 0.0, 1.0) * 65535.0).astype(np.uint16)
+    write_image(path, u16)
+
+
+def read_image(path: str | Path, *, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
+    """Read an image at its own bit depth; a missing or unreadable file is a user error."""
+    path = Path(path)
+    if not path.is_file():
+        raise StiacciatoError("file not found", file=path)
+    data = np.fromfile(path, dtype=np.uint8)
+    image = cv2.imdecode(data, flags) if data.size else None
+    if image is None:
+        raise StiacciatoError("not an image OpenCV can read (corrupt or unknown format)", file=path)
+    return image

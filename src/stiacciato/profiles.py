@@ -1,0 +1,242 @@
+"""Machine profiles (profiles/*.toml) -> frozen `Profile`: what the machine is and its limits.
+
+Profiles sit at the top of the package, not inside one stage, because the relief (size, tactile
+limits), fabrication (nozzle, tools) and sending (protocol, baud) stages each read their part.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .errors import StiacciatoError
+
+PROFILES_DIR = Path(__file__).resolve().parents[2] / "profiles"
+DEFAULT_PROFILE = "prusa-mk4"
+DEFAULT_MIN_RELIEF_MM = 0.4  # the paper, section 2.7
+DEFAULT_MAX_SPAN_MM = 600.0  # see README: two hands spread over a relief held at the chest
+
+KINDS = ("fdm", "cnc", "mesh")
+TOOL_SHAPES = ("flat", "ball", "v")
+
+
+@dataclass(frozen=True)
+class Tool:
+    name: str
+    shape: str                 # flat | ball | v
+    diameter_mm: float
+    angle_deg: float           # included angle, V tools only (0 otherwise)
+    flute_length_mm: float     # reach: deepest cut below the stock top this tool can make
+    stepdown_mm: float
+    stepover_mm: float
+    feed_mm_min: float
+    plunge_mm_min: float
+    spindle_rpm: float
+    role: str                  # rough | finish
+
+
+@dataclass(frozen=True)
+class Fdm:
+    nozzle_mm: float
+    layer_height_mm: float
+    slicer_config: Path | None  # PrusaSlicer .ini kept beside the profile
+    bed_origin_mm: tuple[float, float] = (0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Cnc:
+    safe_z_mm: float
+    stock_thickness_mm: float
+    tools: tuple[Tool, ...]
+    tolerance_mm: float = 0.05  # path simplification and the simulated cut's gouge limit
+
+
+@dataclass(frozen=True)
+class Serial:
+    protocol: str              # grbl | marlin
+    baud: int = 115200
+    rx_buffer: int = 128       # GRBL character-counting buffer
+    dtr: bool = True           # toggle DTR on open (resets many boards)
+
+
+@dataclass(frozen=True)
+class Profile:
+    name: str
+    kind: str                  # fdm | cnc | mesh
+    description: str
+    work_area_mm: tuple[float, float, float]   # x, y, z
+    min_relief_mm: float
+    max_span_mm: float
+    fdm: Fdm | None = None
+    cnc: Cnc | None = None
+    serial: Serial | None = None
+    source: Path | None = field(default=None, compare=False)
+    values: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+
+    @property
+    def tactile_min_mm(self) -> float:
+        """Smallest step a hand must feel; for FDM it must also span two layers (issue 3)."""
+        if self.fdm is not None:
+            return max(self.min_relief_mm, 2.0 * self.fdm.layer_height_mm)
+        return self.min_relief_mm
+
+
+_TOP_KEYS = {"name", "kind", "description", "work_area_mm", "min_relief_mm", "max_span_mm",
+             "fdm", "cnc", "serial"}
+_FDM_KEYS = {"nozzle_mm", "layer_height_mm", "slicer_config", "bed_origin_mm"}
+_CNC_KEYS = {"safe_z_mm", "stock_thickness_mm", "tools", "tolerance_mm"}
+_TOOL_KEYS = {"name", "shape", "diameter_mm", "angle_deg", "flute_length_mm", "stepdown_mm",
+              "stepover_mm", "feed_mm_min", "plunge_mm_min", "spindle_rpm", "role"}
+_SERIAL_KEYS = {"protocol", "baud", "rx_buffer", "dtr"}
+
+
+def available() -> list[Path]:
+    return sorted(PROFILES_DIR.glob("*.toml"))
+
+
+def resolve(name_or_path: str | Path, base: Path | None = None) -> Path:
+    """A profile name from profiles/, or a path (relative to `base`, e.g. the job folder)."""
+    text = str(name_or_path)
+    candidates = []
+    if text.endswith(".toml") or "/" in text:
+        p = Path(text)
+        candidates.append(p if p.is_absolute() or base is None else base / p)
+        candidates.append(p)
+    candidates.append(PROFILES_DIR / f"{text}.toml")
+    for c in candidates:
+        if c.is_file():
+            return c
+    names = ", ".join(p.stem for p in available())
+    raise StiacciatoError(f"no profile '{text}' (known: {names})")
+
+
+def load(name_or_path: str | Path, base: Path | None = None) -> Profile:
+    path = resolve(name_or_path, base)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as err:
+        raise StiacciatoError(f"malformed TOML: {err}", file=path) from None
+    return parse(data, path)
+
+
+def parse(data: dict[str, Any], path: Path) -> Profile:
+    def fail(msg: str) -> StiacciatoError:
+        return StiacciatoError(msg, file=path)
+
+    _strict(data, _TOP_KEYS, "", fail)
+    kind = _get(data, "kind", str, fail)
+    if kind not in KINDS:
+        raise fail(f"kind must be one of {', '.join(KINDS)}, not '{kind}'")
+    area = data.get("work_area_mm")
+    if not (isinstance(area, list) and len(area) == 3 and all(_num(a) and a > 0 for a in area)):
+        raise fail("work_area_mm must be three positive numbers [x, y, z]")
+    min_relief = _pos(data.get("min_relief_mm", DEFAULT_MIN_RELIEF_MM), "min_relief_mm", fail)
+    span = _pos(data.get("max_span_mm", DEFAULT_MAX_SPAN_MM), "max_span_mm", fail)
+
+    fdm = cnc = serial = None
+    if "fdm" in data:
+        t = data["fdm"]
+        _strict(t, _FDM_KEYS, "fdm.", fail)
+        nozzle = _pos(_get(t, "nozzle_mm", (int, float), fail), "fdm.nozzle_mm", fail)
+        layer = _pos(_get(t, "layer_height_mm", (int, float), fail), "fdm.layer_height_mm", fail)
+        if layer > nozzle:
+            raise fail(f"fdm.layer_height_mm {layer} is thicker than the nozzle ({nozzle} mm)")
+        cfg = t.get("slicer_config")
+        cfg_path = (path.parent / cfg) if cfg else None
+        if cfg_path is not None and not cfg_path.is_file():
+            raise fail(f"fdm.slicer_config '{cfg}' not found beside the profile")
+        origin = tuple(float(v) for v in t.get("bed_origin_mm", (0.0, 0.0)))
+        fdm = Fdm(float(nozzle), float(layer), cfg_path, origin)  # type: ignore[arg-type]
+    if "cnc" in data:
+        t = data["cnc"]
+        _strict(t, _CNC_KEYS, "cnc.", fail)
+        tools = []
+        for i, tool in enumerate(t.get("tools", [])):
+            tools.append(_tool(tool, i, fail))
+        if not tools:
+            raise fail("cnc.tools must list at least one tool")
+        stock = _pos(_get(t, "stock_thickness_mm", (int, float), fail), "cnc.stock_thickness_mm", fail)
+        cnc = Cnc(
+            safe_z_mm=_pos(_get(t, "safe_z_mm", (int, float), fail), "cnc.safe_z_mm", fail),
+            stock_thickness_mm=stock,
+            tools=tuple(tools),
+            tolerance_mm=_pos(t.get("tolerance_mm", 0.05), "cnc.tolerance_mm", fail),
+        )
+    if "serial" in data:
+        t = data["serial"]
+        _strict(t, _SERIAL_KEYS, "serial.", fail)
+        proto = _get(t, "protocol", str, fail)
+        if proto not in ("grbl", "marlin"):
+            raise fail(f"serial.protocol must be grbl or marlin, not '{proto}'")
+        baud = t.get("baud", 115200)
+        rx = t.get("rx_buffer", 128)
+        if not (isinstance(baud, int) and baud > 0) or not (isinstance(rx, int) and rx > 0):
+            raise fail("serial.baud and serial.rx_buffer must be positive whole numbers")
+        serial = Serial(proto, baud, rx, bool(t.get("dtr", True)))
+    if kind == "fdm" and fdm is None:
+        raise fail("an fdm profile needs an [fdm] table (nozzle_mm, layer_height_mm)")
+    if kind == "cnc" and cnc is None:
+        raise fail("a cnc profile needs a [cnc] table (safe_z_mm, stock_thickness_mm, tools)")
+    return Profile(
+        name=str(data.get("name", path.stem)),
+        kind=kind,
+        description=str(data.get("description", "")),
+        work_area_mm=tuple(float(a) for a in area),  # type: ignore[arg-type]
+        min_relief_mm=float(min_relief),
+        max_span_mm=float(span),
+        fdm=fdm,
+        cnc=cnc,
+        serial=serial,
+        source=path,
+        values=data,
+    )
+
+
+def _tool(t: Any, i: int, fail) -> Tool:
+    where = f"cnc.tools[{i}]"
+    if not isinstance(t, dict):
+        raise fail(f"{where} must be a table")
+    _strict(t, _TOOL_KEYS, where + ".", fail)
+    shape = _get(t, "shape", str, fail)
+    if shape not in TOOL_SHAPES:
+        raise fail(f"{where}.shape must be one of {', '.join(TOOL_SHAPES)}, not '{shape}'")
+    angle = float(t.get("angle_deg", 0.0))
+    if shape == "v" and not 0 < angle < 180:
+        raise fail(f"{where}.angle_deg must be between 0 and 180 for a V tool")
+    role = t.get("role", "finish")
+    if role not in ("rough", "finish"):
+        raise fail(f"{where}.role must be rough or finish")
+    vals = {}
+    for key in ("diameter_mm", "flute_length_mm", "stepdown_mm", "stepover_mm", "feed_mm_min",
+                "plunge_mm_min", "spindle_rpm"):
+        vals[key] = float(_pos(_get(t, key, (int, float), fail), f"{where}.{key}", fail))
+    return Tool(name=str(t.get("name", f"T{i + 1}")), shape=shape, angle_deg=angle, role=role, **vals)
+
+
+def _strict(table: Any, allowed: set[str], prefix: str, fail) -> None:
+    if not isinstance(table, dict):
+        raise fail(f"{prefix.rstrip('.') or 'profile'} must be a table")
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise fail(f"unknown key '{prefix}{unknown[0]}' (allowed: {', '.join(sorted(allowed))})")
+
+
+def _get(table: dict, key: str, kind, fail):
+    if key not in table:
+        raise fail(f"missing key '{key}'")
+    value = table[key]
+    if not isinstance(value, kind) or isinstance(value, bool):
+        raise fail(f"'{key}' has the wrong type ({type(value).__name__})")
+    return value
+
+
+def _num(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _pos(v: Any, key: str, fail) -> float:
+    if not _num(v) or not v > 0:
+        raise fail(f"'{key}' must be a positive number, not {v!r}")
+    return float(v)
