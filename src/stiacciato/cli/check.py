@@ -1,0 +1,45 @@
+"""`stiacciato check JOB`: validate everything, print classification and trees, write nothing."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from ..job import load
+from ..scene.stage import resolve_vanishing_point
+from ..scene.heightmap import solve
+from ..scene.model import Plane
+
+
+@click.command("check")
+@click.argument("job", type=click.Path(path_type=Path))
+def command(job: Path) -> None:
+    """Check JOB: V, every region's plane type, contact and touching tree."""
+    j = load(job)
+    vp, section, _ = resolve_vanishing_point(j)
+    planes, _ = solve(j, vp)
+    h, w = j.labels.shape
+    click.echo(f"{j.root}: {w}x{h}, {len(planes)} regions, "
+               f"V = ({vp[0]:.2f}, {vp[1]:.2f}) from {section.get('source', 'detector')}")
+    for warning in section.get("warnings", []):
+        click.echo(f"  warning: {warning}")
+    header = f"  {'region':<24} {'type':<17} {'how':<9} {'G_ref':>7} {'pixels':>9}  contact"
+    click.echo(header)
+    for p in planes:
+        contact = f"({p.contact[0]:.1f}, {p.contact[1]:.1f})" if p.contact else "-"
+        click.echo(f"  {p.label:<24} {p.type:<17} {p.classified:<9} {p.g_ref:7.4f} "
+                   f"{p.pixels:9d}  {contact}")
+    click.echo("touching trees:")
+    by_master: dict[str | None, list[Plane]] = {}
+    for p in planes:
+        by_master.setdefault(p.master, []).append(p)
+
+    def show(p: Plane, indent: int) -> None:
+        tag = "main" if p.main else ("non-touching" if p.master is None else "on " + p.master)
+        click.echo(f"  {'  ' * indent}{'└─ ' if indent else ''}{p.label}  [{tag}, depth {p.depth}]")
+        for child in by_master.get(p.label, []):
+            show(child, indent + 1)
+
+    for root in by_master.get(None, []):
+        show(root, 0)

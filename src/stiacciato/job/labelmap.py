@@ -1,0 +1,82 @@
+"""PNG label maps -> int32 label map: single channel = label indices, RGB = one colour a label."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import StiacciatoError
+from ..files import read_image
+from .model import RegionSpec
+
+
+def read(path: Path, specs: dict[str, RegionSpec], size: tuple[int, int]
+         ) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Return (labels 1..k, names) with names taken from the region tables that claim a value."""
+    raw = read_image(path)
+    width, height = size
+    if raw.shape[:2] != (height, width):
+        raise StiacciatoError(f"label map is {raw.shape[1]}x{raw.shape[0]} but the image is "
+                              f"{width}x{height}", file=path)
+    if raw.ndim == 2:
+        return _indexed(raw, specs, path)
+    if raw.ndim == 3 and raw.shape[2] in (3, 4) and raw.dtype == np.uint8:
+        return _coloured(raw[:, :, 2::-1][:, :, :3], specs, path)  # BGR(A) -> RGB
+    raise StiacciatoError("a label map is single-channel (8/16 bit indices) or 8-bit RGB", file=path)
+
+
+def _indexed(raw: np.ndarray, specs: dict[str, RegionSpec], path: Path):
+    by_value: dict[int, str] = {}
+    for spec in specs.values():
+        if spec.color is not None:
+            raise StiacciatoError("an indexed label map names regions with 'label = N', not 'color'",
+                                  file=path, region=spec.label)
+        if spec.index is None:
+            raise StiacciatoError("needs 'label = N' (its value in the label map)", file=path,
+                                  region=spec.label)
+        if spec.index in by_value:
+            raise StiacciatoError(f"label {spec.index} is claimed by '{by_value[spec.index]}' too",
+                                  file=path, region=spec.label)
+        by_value[spec.index] = spec.label
+    values = np.unique(raw)
+    values = values[values != 0]
+    return _relabel(raw.astype(np.int64), [int(v) for v in values], by_value,
+                    lambda v: f"label-{v}", path)
+
+
+def _coloured(rgb: np.ndarray, specs: dict[str, RegionSpec], path: Path):
+    packed = (rgb[:, :, 0].astype(np.int64) << 16) | (rgb[:, :, 1].astype(np.int64) << 8) | rgb[:, :, 2]
+    by_value: dict[int, str] = {}
+    for spec in specs.values():
+        if spec.index is not None:
+            raise StiacciatoError("an RGB label map names regions with 'color = \"#rrggbb\"'",
+                                  file=path, region=spec.label)
+        if spec.color is None:
+            raise StiacciatoError("needs 'color = \"#rrggbb\"' (its colour in the label map)",
+                                  file=path, region=spec.label)
+        r, g, b = spec.color
+        value = (r << 16) | (g << 8) | b
+        if value in by_value:
+            raise StiacciatoError(f"colour is claimed by '{by_value[value]}' too", file=path,
+                                  region=spec.label)
+        by_value[value] = spec.label
+    values = np.unique(packed)
+    values = values[values != 0]
+    return _relabel(packed, [int(v) for v in values], by_value, lambda v: f"#{v:06x}", path)
+
+
+def _relabel(raw: np.ndarray, values: list[int], by_value: dict[int, str], default_name, path: Path):
+    present = set(values)
+    for value, label in by_value.items():
+        if value not in present:
+            raise StiacciatoError("its value is not in the label map", file=path, region=label)
+    lut_values = np.asarray(values, dtype=np.int64)
+    labels = np.zeros(raw.shape, dtype=np.int32)
+    if values:
+        pos = np.searchsorted(lut_values, raw)
+        pos = np.clip(pos, 0, len(values) - 1)
+        hit = lut_values[pos] == raw
+        labels[hit] = (pos[hit] + 1).astype(np.int32)
+    names = tuple(by_value.get(v, default_name(v)) for v in values)
+    return labels, names

@@ -1,0 +1,135 @@
+"""LabelMe JSON -> label map (shapes painted in file order) and `vanishing` lines (spec)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from ..errors import StiacciatoError
+from .model import Segment
+
+VANISHING_LABEL = "vanishing"
+AREA_SHAPES = ("polygon", "rectangle", "circle")
+
+
+@dataclass(frozen=True)
+class Shape:
+    """One area shape as drawn: its label, type and points (image pixels)."""
+
+    label: str
+    shape_type: str
+    points: np.ndarray            # (n, 2) float64
+    flags: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Annotation:
+    shapes: tuple[Shape, ...]     # area shapes in painting order
+    lines: tuple[Segment, ...]    # "line" shapes labelled "vanishing"
+    image_size: tuple[int, int] | None   # (width, height) if the file gives it
+    raw: dict[str, Any]
+
+
+def read(path: Path) -> Annotation:
+    if not path.is_file():
+        raise StiacciatoError("segmentation file not found", file=path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise StiacciatoError("not UTF-8 text", file=path) from None
+    except json.JSONDecodeError as err:
+        raise StiacciatoError(f"malformed JSON: {err.msg} (column {err.colno})",
+                              file=path, line=err.lineno) from None
+    return parse(data, path)
+
+
+def parse(data: Any, path: Path) -> Annotation:
+    if not isinstance(data, dict) or not isinstance(data.get("shapes"), list):
+        raise StiacciatoError("not a LabelMe file: no 'shapes' list", file=path)
+    shapes: list[Shape] = []
+    lines: list[Segment] = []
+    for i, s in enumerate(data["shapes"]):
+        where = f"shape {i}"
+        if not isinstance(s, dict):
+            raise StiacciatoError(f"{where} is not an object", file=path)
+        label = s.get("label")
+        stype = s.get("shape_type") or "polygon"
+        if not isinstance(label, str) or not label:
+            raise StiacciatoError(f"{where} has no label", file=path)
+        pts = _points(s.get("points"), f"{where} ('{label}')", path)
+        flags = s.get("flags") or {}
+        if not isinstance(flags, dict):
+            raise StiacciatoError(f"{where} ('{label}'): flags must be an object", file=path)
+        if stype == "line":
+            if label != VANISHING_LABEL:
+                raise StiacciatoError(f"{where}: a line shape must be labelled '{VANISHING_LABEL}', "
+                                      f"not '{label}'", file=path)
+            if len(pts) != 2 or np.allclose(pts[0], pts[1]):
+                raise StiacciatoError(f"{where}: a vanishing line needs two distinct points", file=path)
+            lines.append(((float(pts[0, 0]), float(pts[0, 1])), (float(pts[1, 0]), float(pts[1, 1]))))
+            continue
+        if stype not in AREA_SHAPES:
+            raise StiacciatoError(f"{where} ('{label}'): shape_type '{stype}' is not supported "
+                                  f"(use {', '.join(AREA_SHAPES)}, or a 'line' labelled "
+                                  f"'{VANISHING_LABEL}')", file=path)
+        if label == VANISHING_LABEL:
+            raise StiacciatoError(f"{where}: '{VANISHING_LABEL}' is reserved for perspective lines",
+                                  file=path)
+        need = {"polygon": 3, "rectangle": 2, "circle": 2}[stype]
+        if (stype == "polygon" and len(pts) < need) or (stype != "polygon" and len(pts) != need):
+            raise StiacciatoError(f"{where} ('{label}'): a {stype} needs "
+                                  f"{'at least ' if stype == 'polygon' else ''}{need} points",
+                                  file=path)
+        shapes.append(Shape(label, stype, pts, dict(flags)))
+    size = None
+    w, h = data.get("imageWidth"), data.get("imageHeight")
+    if w is not None or h is not None:
+        if not (isinstance(w, int) and isinstance(h, int) and w > 0 and h > 0):
+            raise StiacciatoError("imageWidth/imageHeight must be positive whole numbers", file=path)
+        size = (w, h)
+    return Annotation(tuple(shapes), tuple(lines), size, data)
+
+
+def _points(v: Any, where: str, path: Path) -> np.ndarray:
+    try:
+        pts = np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError):
+        pts = np.empty((0,))
+    if pts.ndim != 2 or pts.shape[1] != 2 or not np.isfinite(pts).all():
+        raise StiacciatoError(f"{where}: points must be a list of [x, y]", file=path)
+    return pts
+
+
+def rasterise(shapes: tuple[Shape, ...], size: tuple[int, int]) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Paint shapes in file order into an int32 label map (later shapes cover earlier ones).
+
+    Labels are numbered 1..k in order of first appearance; several shapes with one label are
+    one region. Polygons fill like cv2.fillPoly with vertices rounded to the nearest pixel.
+    """
+    width, height = size
+    names: list[str] = []
+    index: dict[str, int] = {}
+    labels = np.zeros((height, width), dtype=np.int32)
+    for s in shapes:
+        if s.label not in index:
+            names.append(s.label)
+            index[s.label] = len(names)
+        value = index[s.label]
+        pts = np.floor(s.points + 0.5).astype(np.int32)
+        if s.shape_type == "polygon":
+            cv2.fillPoly(labels, [pts.reshape(-1, 1, 2)], value)
+        elif s.shape_type == "rectangle":
+            (x0, y0), (x1, y1) = pts
+            cv2.rectangle(labels, (int(min(x0, x1)), int(min(y0, y1))),
+                          (int(max(x0, x1)), int(max(y0, y1))), value, thickness=-1)
+        else:  # circle: centre, point on the rim
+            centre = s.points[0]
+            radius = float(np.hypot(*(s.points[1] - centre)))
+            cv2.circle(labels, (int(pts[0, 0]), int(pts[0, 1])), int(np.floor(radius + 0.5)),
+                       value, thickness=-1)
+    return labels, tuple(names)

@@ -1,0 +1,61 @@
+"""A job folder -> `Job`: reads job.toml, the painting and the segmentation, cross-checks them."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import StiacciatoError
+from ..files import read_image
+from . import config as config_mod
+from . import labelmap, labelme
+from .model import Job, RegionSpec
+
+
+def load(job_dir: str | Path) -> Job:
+    root = Path(job_dir)
+    if root.is_file() and root.name == "job.toml":
+        root = root.parent
+    if not root.is_dir():
+        raise StiacciatoError("job folder not found", file=root)
+    root = root.resolve()
+    cfg = config_mod.read(root / "job.toml")
+    image = read_image(cfg.image)
+    if image.dtype not in (np.uint8, np.uint16):
+        raise StiacciatoError(f"image must be 8 or 16 bit, not {image.dtype}", file=cfg.image)
+    height, width = image.shape[:2]
+    files = [cfg.path, cfg.image]
+    lines = list(cfg.lines)
+    annotations: dict = {}
+
+    if cfg.labelme is not None:
+        ann = labelme.read(cfg.labelme)
+        files.append(cfg.labelme)
+        if ann.image_size is not None and ann.image_size != (width, height):
+            raise StiacciatoError(f"imageWidth x imageHeight is {ann.image_size[0]}x{ann.image_size[1]}"
+                                  f" but the image is {width}x{height}", file=cfg.labelme)
+        shapes = ann.shapes
+        if any(s.flags.get("livewire") for s in shapes):
+            from . import livewire  # issue 7: seeds -> contours snapped to the painting's edges
+
+            shapes, annotations["livewire"] = livewire.snap_shapes(image, shapes)
+        labels, names = labelme.rasterise(shapes, (width, height))
+        lines.extend(ann.lines)
+        annotations["shapes"] = shapes
+        for spec in cfg.regions.values():
+            if spec.index is not None or spec.color is not None:
+                raise StiacciatoError("'label'/'color' name label-map values; this job uses LabelMe "
+                                      "polygons", file=cfg.path, region=spec.label)
+        missing = sorted(set(cfg.regions) - set(names))
+        if missing:
+            raise StiacciatoError(f"has a table in job.toml but no shape in {cfg.labelme.name}",
+                                  file=cfg.path, region=missing[0])
+    else:
+        assert cfg.labels is not None
+        labels, names = labelmap.read(cfg.labels, cfg.regions, (width, height))
+        files.append(cfg.labels)
+
+    regions = tuple(cfg.regions.get(n) or RegionSpec(label=n, declared=False) for n in names)
+    return Job(root=root, config=cfg, image=image, labels=labels, names=names, regions=regions,
+               lines=tuple(lines), files=tuple(files), annotations=annotations)

@@ -1,0 +1,1 @@
+"""Section 2.7: heightmap G -> millimetres (compression, size, base, tactile limits)."""

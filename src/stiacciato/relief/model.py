@@ -1,0 +1,36 @@
+"""The millimetre relief handed to the mesh and fabrication stages."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Relief:
+    """Top-surface height above the flat back, in mm, one sample per heightmap pixel.
+
+    Frame (used by mesh/ and fab/ alike): sample (row i, column j) stands at
+    x_mm = j * mm_per_px, y_mm = (rows - 1 - i) * mm_per_px (y up, origin at the bottom-left
+    sample), z_mm = z[i, j]. So the part is (columns - 1) * mm_per_px wide and
+    (rows - 1) * mm_per_px tall, its back at z = 0, the background at z = base_mm, the
+    nearest point at z = base_mm + depth_mm.
+    """
+
+    z: np.ndarray            # float32 (rows, columns), mm, >= base_mm
+    mm_per_px: float
+    base_mm: float
+    depth_mm: float
+    labels: np.ndarray       # int32 region index per sample (0 background), from the heightmap
+    names: tuple[str, ...]
+    report: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    @property
+    def width_mm(self) -> float:
+        return (self.z.shape[1] - 1) * self.mm_per_px
+
+    @property
+    def height_mm(self) -> float:
+        return (self.z.shape[0] - 1) * self.mm_per_px

@@ -1,0 +1,343 @@
+"""The dominant vanishing point found in the picture itself (issue 7), for when nobody drew lines.
+
+Method, in the order it runs:
+
+1. Line segments by OpenCV's LSD on a grey copy no larger than `WORK_SIDE` pixels (a 24 MP scan
+   has no more perspective evidence than a 2 MP copy, only more texture); short ones are dropped.
+2. RANSAC over segment pairs (seeded, so the answer never changes between runs): each pair's
+   intersection is a hypothesis, kept only if it lies in the frame widened by `margin` (a
+   single-point-perspective picture has its V in or near the frame; the vertical and lateral
+   vanishing points of the architecture lie far outside and are thus never mistaken for it).
+3. Consistency of a segment with a hypothesis V is the distance of the segment's endpoints from
+   the line joining its midpoint to V (Tardif's J-linkage measure): an angle test that is
+   strict for long segments and lenient for short ones. A hypothesis scores the summed length
+   of the segments consistent with it (truncated quadratic, MSAC).
+4. The best one is refined by iteratively reweighted least squares over its inliers: the spec's
+   least-squares V (right singular vector of the smallest singular value of the stacked,
+   normalised homogeneous lines l = p1 x p2), with each line weighted so that its residual is
+   the endpoint distance of step 3.
+5. Refusal, not a guess, when the inliers are not the picture of converging lines: too few
+   distinct directions through V (a grid of parallel lines gives two), or a count of distinct
+   lines that chance alone explains (an a-contrario test: how many hypotheses would gather as
+   many lines from segments of random direction).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+from scipy.special import betainc
+
+from ..errors import StiacciatoError
+
+WORK_SIDE = 1600          # longest side the detector works at (pixels)
+DISAGREE_PX = 10.0        # build warns when annotated and detected V differ by more (pixels)
+
+
+@dataclass(frozen=True)
+class AutoVP:
+    """A detected vanishing point, in the input image's pixel coordinates.
+
+    `segments` (N, 4) float x1, y1, x2, y2 are every segment considered, `inlier_mask` (N,) those
+    that converge on `point`; `confidence` in [0, 1] is 1 - 10**-(meaningfulness / 10), so a V
+    that chance explains scores ~0 and one backed by many distinct lines ~1; `nfa` is the
+    expected number of equally good V from segments of random direction.
+    """
+
+    point: tuple[float, float]
+    inliers: int
+    segments: np.ndarray
+    inlier_mask: np.ndarray
+    confidence: float
+    nfa: float
+    directions: int               # distinct line directions through V among the inliers
+    seconds: float
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "point": [round(self.point[0], 2), round(self.point[1], 2)],
+            "inliers": self.inliers,
+            "segments": int(len(self.segments)),
+            "directions": self.directions,
+            "confidence": round(self.confidence, 4),
+            "nfa": float(f"{self.nfa:.3g}"),
+            "seconds": round(self.seconds, 3),
+        }
+
+
+# ---------------------------------------------------------------------------------------------
+# segments
+
+
+def _grey(image: np.ndarray) -> np.ndarray:
+    """8-bit grey from grey/BGR/BGRA at 8 or 16 bit."""
+    img = image
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+    if img.dtype != np.uint8:
+        img = cv2.normalize(img.astype(np.float32), None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    return img
+
+
+def detect_segments(image: np.ndarray, *, work_side: int = WORK_SIDE,
+                    min_length: float | None = None) -> tuple[np.ndarray, float]:
+    """LSD segments (N, 4) in the working copy's pixels, and that copy's scale (work / input)."""
+    grey = _grey(image)
+    h, w = grey.shape
+    scale = min(1.0, work_side / max(h, w))
+    if scale < 1.0:
+        grey = cv2.resize(grey, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA)
+    lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD)
+    lines = lsd.detect(grey)[0]
+    if lines is None:
+        return np.zeros((0, 4)), scale
+    seg = lines.reshape(-1, 4).astype(np.float64)
+    length = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
+    if min_length is None:
+        min_length = max(12.0, 0.015 * math.hypot(*grey.shape))
+    return seg[length >= min_length], scale
+
+
+# ---------------------------------------------------------------------------------------------
+# consistency, in conditioned coordinates: x' = (x - centre) / f, V homogeneous (may be at infinity)
+
+
+def _hom_lines(seg: np.ndarray) -> np.ndarray:
+    """Homogeneous lines p1 x p2, normalised so that l . (x, y, 1) is a signed distance."""
+    p1 = np.column_stack([seg[:, 0], seg[:, 1], np.ones(len(seg))])
+    p2 = np.column_stack([seg[:, 2], seg[:, 3], np.ones(len(seg))])
+    lines = np.cross(p1, p2)
+    return lines / np.hypot(lines[:, 0], lines[:, 1])[:, None]
+
+
+def _endpoint_distance(seg: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(H, N) distance of each segment's endpoint from the line through its midpoint and V.
+
+    `v` (H, 3) homogeneous, so a V at infinity is a direction. This is |sin angle| x half
+    length: the angle between the segment and its ray to V, in (conditioned) units at its end.
+    """
+    mid = 0.5 * (seg[:, :2] + seg[:, 2:])                       # (N, 2)
+    half = 0.5 * (seg[:, 2:] - seg[:, :2])                      # (N, 2)
+    rx = v[:, None, 0] - v[:, None, 2] * mid[None, :, 0]        # (H, N) ray direction to V
+    ry = v[:, None, 1] - v[:, None, 2] * mid[None, :, 1]
+    norm = np.hypot(rx, ry)
+    cross = np.abs(rx * half[None, :, 1] - ry * half[None, :, 0])
+    return cross / np.maximum(norm, 1e-12)
+
+
+def _refit(seg: np.ndarray, weight: np.ndarray, v0: np.ndarray) -> np.ndarray:
+    """The spec's least-squares V (SVD of stacked normalised lines), weighted near v0.
+
+    Row i is scaled by sqrt(weight_i) x half length_i / |ray_i| (the ray from the segment's
+    midpoint to v0), so that its residual is the endpoint distance of `_endpoint_distance`: long
+    segments and segments near V count as much as their angle deserves. Works at infinity too.
+    """
+    lines = _hom_lines(seg)
+    mid = 0.5 * (seg[:, :2] + seg[:, 2:])
+    length = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
+    ray = np.hypot(v0[0] - v0[2] * mid[:, 0], v0[1] - v0[2] * mid[:, 1])
+    rows = lines * (np.sqrt(weight) * 0.5 * length / np.maximum(ray, 1e-12))[:, None]
+    _, _, vt = np.linalg.svd(rows, full_matrices=False)
+    h = vt[-1]
+    return h if np.dot(h, v0) >= 0 else -h
+
+
+def _directions(seg: np.ndarray, v: np.ndarray, bin_deg: float) -> int:
+    """How many distinct lines through V the segments lie on (orientation bins, modulo 180)."""
+    mid = 0.5 * (seg[:, :2] + seg[:, 2:])
+    ang = np.degrees(np.arctan2(mid[:, 1] - v[1], mid[:, 0] - v[0])) % 180.0
+    return int(np.unique(np.floor(ang / bin_deg)).size)
+
+
+def _log10_binomial_tail(k: int, n: int, p: float) -> float:
+    """log10 P(X >= k), X ~ Binomial(n, p); the regularised incomplete beta, no overflow."""
+    if k <= 0:
+        return 0.0
+    if k > n:
+        return -math.inf
+    tail = float(betainc(k, n - k + 1, p))
+    return math.log10(tail) if tail > 0 else -400.0
+
+
+# ---------------------------------------------------------------------------------------------
+# the detector
+
+
+def _vanishing_points(seg: np.ndarray, tol: float, hypotheses: int, k_max: int,
+                      rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Up to k_max vanishing points (homogeneous, (K, 3)) and each segment's owner (-1: none).
+
+    Greedy MSAC picks them one by one over the same hypotheses, each taking the segments it
+    explains away from the next; then they compete: every segment goes to the V it fits best,
+    every V is refitted to its segments, a few rounds. The vertical and lateral points of the
+    architecture thus claim their segments, which would otherwise pull the depth point aside.
+    """
+    n = len(seg)
+    length = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
+    lines = _hom_lines(seg)
+    prob = length / length.sum()
+    i = rng.choice(n, size=hypotheses, p=prob)
+    j = rng.choice(n, size=hypotheses, p=prob)
+    keep = i != j
+    cand = np.cross(lines[i[keep]], lines[j[keep]])
+    cand /= np.linalg.norm(cand, axis=1, keepdims=True)
+    cand = cand[np.all(np.isfinite(cand), axis=1)]
+    support = np.clip(1.0 - (_endpoint_distance(seg, cand) / tol) ** 2, 0.0, None)
+    support *= length[None, :]                                  # (H, N)
+    free = np.ones(n, dtype=bool)
+    vps = []
+    for _ in range(k_max):
+        score = support @ free
+        b = int(np.argmax(score))
+        if score[b] <= 0:
+            break
+        vps.append(cand[b])
+        free &= support[b] <= 0
+    vps_a = np.array(vps)
+    owner = np.full(n, -1)
+    for _ in range(8):
+        d = _endpoint_distance(seg, vps_a)                      # (K, N)
+        owner = np.where(d.min(axis=0) < tol, np.argmin(d, axis=0), -1)
+        for k in range(len(vps_a)):
+            m = owner == k
+            if m.sum() >= 2:
+                vps_a[k] = _refit(seg[m], 1.0 - (d[k, m] / tol) ** 2, vps_a[k])
+    d = _endpoint_distance(seg, vps_a)
+    owner = np.where(d.min(axis=0) < tol, np.argmin(d, axis=0), -1)
+    return vps_a, owner
+
+
+def detect(
+    image: np.ndarray,
+    *,
+    margin: float = 0.5,
+    tolerance: float = 1.5,
+    hypotheses: int = 3000,
+    vanishing_points: int = 4,
+    seed: int = 0,
+    work_side: int = WORK_SIDE,
+    min_directions: int = 5,
+    max_nfa: float = 1e-3,
+) -> AutoVP:
+    """The dominant vanishing point in or near the frame, or a StiacciatoError saying why not.
+
+    `margin` widens the frame on each side by that share of its size; `tolerance` is the endpoint
+    distance (working pixels) within which a segment converges on V; `vanishing_points` is how
+    many points compete for the segments (depth, vertical, lateral and one spare).
+    """
+    t0 = time.perf_counter()
+    h_in, w_in = image.shape[:2]
+    seg_px, scale = detect_segments(image, work_side=work_side)
+    n = len(seg_px)
+    if n < 4:
+        raise StiacciatoError(f"no vanishing point: only {n} straight segments in the picture "
+                              "(draw perspective lines or give vanishing_point)")
+    h, w = h_in * scale, w_in * scale
+    f = 0.5 * max(h, w)
+    centre = np.array([0.5 * (w - 1), 0.5 * (h - 1)])
+    seg = (seg_px - np.tile(centre, 2)) / f
+    tol = tolerance / f
+    rng = np.random.default_rng(seed)
+    vps, owner = _vanishing_points(seg, tol, hypotheses, vanishing_points, rng)
+
+    # the one in (or near) the frame with the most support is the picture's V
+    length = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
+    lim = np.array([(0.5 + margin) * w / f, (0.5 + margin) * h / f])
+    best, best_len = -1, 0.0
+    for k, vh in enumerate(vps):
+        if abs(vh[2]) < 1e-12:
+            continue
+        p = vh[:2] / vh[2]
+        if np.all(np.abs(p) <= lim):
+            s = float(length[owner == k].sum())
+            if s > best_len:
+                best, best_len = k, s
+    if best < 0:
+        raise StiacciatoError("no vanishing point in or near the frame: the picture's lines are "
+                              "parallel or converge far outside it (draw perspective lines or give "
+                              "vanishing_point)")
+    v = vps[best][:2] / vps[best][2]
+    mask = owner == best
+    inl = int(mask.sum())
+
+    # is this converging lines, or chance? distinct directions, then the a-contrario count
+    dirs = _directions(seg[mask], v, 1.0) if inl else 0
+    # a segment of random direction and length L agrees with a given V with probability
+    # ~ 2 asin(tol / (L/2)) / pi; the mean over the segments is the null hypothesis' p
+    p = float(np.mean(2.0 / np.pi * np.arcsin(np.clip(tol / (0.5 * length), 0.0, 1.0))))
+    log_nfa = math.log10(hypotheses) + _log10_binomial_tail(inl, n, p)
+    nfa = 10.0 ** max(log_nfa, -300.0)
+    seconds = time.perf_counter() - t0
+    if dirs < min_directions or nfa > max_nfa:
+        raise StiacciatoError(
+            f"no vanishing point: the best candidate gathers {inl} segments on {dirs} distinct "
+            f"lines, which chance explains (NFA {nfa:.2g}); the picture shows no converging "
+            "lines - draw perspective lines or give vanishing_point")
+    confidence = 1.0 - 10.0 ** (log_nfa / 10.0) if log_nfa < 0 else 0.0
+    point = (v * f + centre) / scale
+    return AutoVP(
+        point=(float(point[0]), float(point[1])),
+        inliers=inl,
+        segments=seg_px / scale,
+        inlier_mask=mask,
+        confidence=float(confidence),
+        nfa=float(nfa),
+        directions=dirs,
+        seconds=seconds,
+    )
+# ---------------------------------------------------------------------------------------------
+# the picture
+
+
+def draw(image: np.ndarray, result: AutoVP, *, other: tuple[float, float] | None = None
+         ) -> np.ndarray:
+    """vp.png: the picture dimmed, outliers grey, inliers red with their rays to V, V a cross.
+
+    The canvas grows to include V when it lies outside the frame; `other` (e.g. the annotated V)
+    is drawn as a blue ring for comparison.
+    """
+    grey = _grey(image)
+    h, w = grey.shape
+    pts = [result.point] + ([other] if other is not None else [])
+    xs = [0.0, w - 1.0] + [p[0] for p in pts]
+    ys = [0.0, h - 1.0] + [p[1] for p in pts]
+    left, top = int(math.ceil(max(0.0, -min(xs)))) + 20 * (min(xs) < 0), \
+        int(math.ceil(max(0.0, -min(ys)))) + 20 * (min(ys) < 0)
+    right = int(math.ceil(max(0.0, max(xs) - (w - 1)))) + 20 * (max(xs) > w - 1)
+    bottom = int(math.ceil(max(0.0, max(ys) - (h - 1)))) + 20 * (max(ys) > h - 1)
+    base = cv2.cvtColor((grey.astype(np.float32) * 0.5 + 100).astype(np.uint8), cv2.COLOR_GRAY2BGR)
+    canvas = cv2.copyMakeBorder(base, top, bottom, left, right, cv2.BORDER_CONSTANT,
+                                value=(255, 255, 255))
+    thick = max(1, round(max(h, w) / 800))
+    off = np.array([left, top, left, top], dtype=np.float64)
+    seg = result.segments + off
+    shift = 4
+    f = float(1 << shift)
+    vx, vy = result.point[0] + left, result.point[1] + top
+    for s in seg[~result.inlier_mask]:
+        cv2.line(canvas, (round(s[0] * f), round(s[1] * f)), (round(s[2] * f), round(s[3] * f)),
+                 (150, 150, 150), 1, cv2.LINE_AA, shift)
+    for s in seg[result.inlier_mask]:
+        mx, my = 0.5 * (s[0] + s[2]), 0.5 * (s[1] + s[3])
+        cv2.line(canvas, (round(mx * f), round(my * f)), (round(vx * f), round(vy * f)),
+                 (120, 170, 255), 1, cv2.LINE_AA, shift)
+    for s in seg[result.inlier_mask]:
+        cv2.line(canvas, (round(s[0] * f), round(s[1] * f)), (round(s[2] * f), round(s[3] * f)),
+                 (0, 0, 230), thick + 1, cv2.LINE_AA, shift)
+    r = 6 * thick
+    c = (round(vx), round(vy))
+    cv2.line(canvas, (c[0] - 2 * r, c[1]), (c[0] + 2 * r, c[1]), (0, 160, 0), thick + 1, cv2.LINE_AA)
+    cv2.line(canvas, (c[0], c[1] - 2 * r), (c[0], c[1] + 2 * r), (0, 160, 0), thick + 1, cv2.LINE_AA)
+    cv2.circle(canvas, c, r, (0, 160, 0), thick + 1, cv2.LINE_AA)
+    if other is not None:
+        o = (round(other[0] + left), round(other[1] + top))
+        cv2.circle(canvas, o, r + 3 * thick, (230, 80, 0), thick + 1, cv2.LINE_AA)
+    label = f"V = ({result.point[0]:.1f}, {result.point[1]:.1f})  {result.inliers} inliers"
+    cv2.putText(canvas, label, (10, 10 + 22 * thick), cv2.FONT_HERSHEY_SIMPLEX, 0.6 * thick,
+                (0, 0, 0), thick + 1, cv2.LINE_AA)
+    return canvas

@@ -1,0 +1,116 @@
+"""The annotator's picture: regions outlined and labelled, coloured by plane type, V, horizon,
+contact points. The first thing to look at when a heightmap looks wrong."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .model import Heightmap
+
+MAX_SIDE = 3000   # larger paintings are drawn scaled down; labels stay legible
+
+# BGR colours by plane type
+COLOURS = {
+    "main": (40, 200, 40),
+    "horizontal-lower": (60, 170, 255),
+    "horizontal-upper": (0, 110, 255),
+    "vertical-left": (255, 120, 40),
+    "vertical-right": (255, 40, 160),
+    "frontal": (40, 40, 230),
+}
+
+
+def to_bgr8(image: np.ndarray) -> np.ndarray:
+    """Any painting (grey/colour, 8/16 bit, alpha) as 8-bit BGR for drawing only."""
+    img = image
+    if img.dtype == np.uint16:
+        img = (img >> 8).astype(np.uint8)
+    if img.ndim == 2:
+        img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+    elif img.shape[2] == 4:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
+    return np.ascontiguousarray(img)
+
+
+def draw(image: np.ndarray, hm: Heightmap, extra: list[tuple[str, np.ndarray]] | None = None
+         ) -> np.ndarray:
+    """`extra`: (kind, points) overlays, e.g. ("seeds", pts) / ("contour", pts) from livewire."""
+    base = to_bgr8(image)
+    rows, cols = hm.labels.shape
+    scale = min(1.0, MAX_SIDE / max(rows, cols))
+    if scale < 1.0:
+        size = (max(1, round(cols * scale)), max(1, round(rows * scale)))
+        base = cv2.resize(base, size, interpolation=cv2.INTER_AREA)
+        labels = cv2.resize(hm.labels, size, interpolation=cv2.INTER_NEAREST)
+    else:
+        labels = hm.labels
+    canvas = (base.astype(np.float32) * 0.6).astype(np.uint8)
+    tint = np.zeros_like(canvas)
+    for p in hm.planes:
+        colour = COLOURS["main"] if p.main else COLOURS.get(p.type, (200, 200, 200))
+        tint[labels == p.index] = colour
+    canvas = cv2.addWeighted(canvas, 1.0, tint, 0.35, 0)
+    thick = max(1, round(max(canvas.shape[:2]) / 900))
+    font = max(0.4, max(canvas.shape[:2]) / 2400)
+
+    def px(pt) -> tuple[int, int]:
+        return (int(round(pt[0] * scale)), int(round(pt[1] * scale)))
+
+    for p in hm.planes:
+        mask = (labels == p.index).astype(np.uint8)
+        colour = COLOURS["main"] if p.main else COLOURS.get(p.type, (200, 200, 200))
+        contours, _ = cv2.findContours(mask, cv2.RETR_LIST, cv2.CHAIN_APPROX_SIMPLE)
+        cv2.drawContours(canvas, contours, -1, colour, thick, cv2.LINE_AA)
+        if mask.any():
+            dist = cv2.distanceTransform(mask, cv2.DIST_L2, 3)
+            y, x = np.unravel_index(int(np.argmax(dist)), dist.shape)
+            text = f"{p.label} ({_short(p)})"
+            (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, font, thick)
+            org = (int(x - tw / 2), int(y + th / 2))
+            cv2.putText(canvas, text, org, cv2.FONT_HERSHEY_SIMPLEX, font, (0, 0, 0), thick + 2,
+                        cv2.LINE_AA)
+            cv2.putText(canvas, text, org, cv2.FONT_HERSHEY_SIMPLEX, font, (255, 255, 255), thick,
+                        cv2.LINE_AA)
+    xv, yv = hm.vanishing_point
+    h, w = canvas.shape[:2]
+    hy = int(round(yv * scale))
+    if 0 <= hy < h:
+        cv2.line(canvas, (0, hy), (w - 1, hy), (0, 255, 255), thick, cv2.LINE_AA)
+    vx = int(round(xv * scale))
+    if 0 <= vx < w:
+        cv2.line(canvas, (vx, 0), (vx, h - 1), (0, 200, 255), max(1, thick // 2), cv2.LINE_AA)
+    if 0 <= vx < w and 0 <= hy < h:
+        cv2.drawMarker(canvas, (vx, hy), (0, 0, 255), cv2.MARKER_TILTED_CROSS, 12 * thick, 2 * thick)
+        cv2.putText(canvas, "V", (vx + 6 * thick, hy - 6 * thick), cv2.FONT_HERSHEY_SIMPLEX,
+                    font * 1.4, (0, 0, 255), thick + 1, cv2.LINE_AA)
+    for p in hm.planes:
+        if p.contact is not None:
+            c = px(p.contact)
+            cv2.circle(canvas, c, 5 * thick, (0, 0, 0), -1, cv2.LINE_AA)
+            cv2.circle(canvas, c, 4 * thick, (0, 255, 255), -1, cv2.LINE_AA)
+    for kind, pts in extra or []:
+        q = np.round(np.asarray(pts, dtype=np.float64) * scale).astype(np.int32)
+        if kind == "contour":
+            cv2.polylines(canvas, [q.reshape(-1, 1, 2)], True, (255, 255, 0), thick, cv2.LINE_AA)
+        else:
+            for pt in q:
+                cv2.circle(canvas, (int(pt[0]), int(pt[1])), 3 * thick, (255, 0, 255), -1)
+    _legend(canvas, font, thick)
+    return canvas
+
+
+def _short(p) -> str:
+    if p.main:
+        return "main"
+    return {"frontal": "F", "vertical-left": "VL", "vertical-right": "VR",
+            "horizontal-lower": "HL", "horizontal-upper": "HU"}.get(p.type, p.type)
+
+
+def _legend(canvas: np.ndarray, font: float, thick: int) -> None:
+    y = int(30 * font * 2)
+    for name, colour in COLOURS.items():
+        cv2.rectangle(canvas, (10, y - int(14 * font * 2)), (10 + int(20 * font * 2), y), colour, -1)
+        cv2.putText(canvas, name, (16 + int(20 * font * 2), y), cv2.FONT_HERSHEY_SIMPLEX, font,
+                    (255, 255, 255), thick, cv2.LINE_AA)
+        y += int(22 * font * 2)
