@@ -74,7 +74,7 @@ def write_image(path: str | Path, image: np.ndarray) -> None:
 
 def write_png16(path: str | Path, g: np.ndarray) -> None:
     """Grey G in [0, 1] as a 16-bit PNG, 65535·G rounded (the spec's heightmap.png)."""
-    u16 = np.rint(np.clip(g, 0.0, 1.0) * 65535.0).astype(np.uint16)
+    u16 = np.rint(np.clip(g.astype(np.float64), 0.0, 1.0) * 65535.0).astype(np.uint16)
     write_image(path, u16)
 
 

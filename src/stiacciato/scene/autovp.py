@@ -154,6 +154,25 @@ def _directions(seg: np.ndarray, v: np.ndarray, bin_deg: float) -> int:
     return int(np.unique(np.floor(ang / bin_deg)).size)
 
 
+def _spread_score(seg: np.ndarray, cand: np.ndarray, support: np.ndarray,
+                  bins: int = 180) -> np.ndarray:
+    """(H,) support counted per direction through V, each direction's share concave (sqrt).
+
+    Summed length alone prefers a point on the horizon far to one side, where every short
+    horizontal segment agrees within tolerance; a vanishing point is many distinct lines, so
+    collinear pieces and near-parallel families count for less than lines fanning out.
+    """
+    h = len(cand)
+    mid = 0.5 * (seg[:, :2] + seg[:, 2:])
+    w = np.where(np.abs(cand[:, 2]) < 1e-12, 1e-12, cand[:, 2])
+    px, py = cand[:, 0] / w, cand[:, 1] / w
+    ang = np.arctan2(mid[None, :, 1] - py[:, None], mid[None, :, 0] - px[:, None]) % np.pi
+    b = np.minimum((ang * (bins / np.pi)).astype(np.int64), bins - 1)
+    flat = (np.arange(h)[:, None] * bins + b).ravel()
+    per_bin = np.bincount(flat, weights=support.ravel(), minlength=h * bins).reshape(h, bins)
+    return np.sqrt(per_bin).sum(axis=1)
+
+
 def _log10_binomial_tail(k: int, n: int, p: float) -> float:
     """log10 P(X >= k), X ~ Binomial(n, p); the regularised incomplete beta, no overflow."""
     if k <= 0:
@@ -169,7 +188,7 @@ def _log10_binomial_tail(k: int, n: int, p: float) -> float:
 
 
 def _vanishing_points(seg: np.ndarray, tol: float, hypotheses: int, k_max: int,
-                      rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+                      window: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Up to k_max vanishing points (homogeneous, (K, 3)) and each segment's owner (-1: none).
 
     Greedy MSAC picks them one by one over the same hypotheses, each taking the segments it
@@ -189,9 +208,18 @@ def _vanishing_points(seg: np.ndarray, tol: float, hypotheses: int, k_max: int,
     cand = cand[np.all(np.isfinite(cand), axis=1)]
     support = np.clip(1.0 - (_endpoint_distance(seg, cand) / tol) ** 2, 0.0, None)
     support *= length[None, :]                                  # (H, N)
-    free = np.ones(n, dtype=bool)
-    vps = []
-    for _ in range(k_max):
+    # first the best hypothesis in (or near) the frame, over all segments: the depth point of a
+    # single-point perspective; then the others, each over the segments still unexplained
+    p = cand[:, :2] / np.where(np.abs(cand[:, 2:]) < 1e-12, np.nan, cand[:, 2:])
+    inside = np.all(np.abs(p) <= window, axis=1)
+    if not inside.any():
+        return np.zeros((0, 3)), np.full(n, -1)
+    idx = np.flatnonzero(inside)
+    score = _spread_score(seg, cand[idx], support[idx])
+    b = int(idx[np.argmax(score)])
+    vps = [cand[b]]
+    free = support[b] <= 0
+    for _ in range(k_max - 1):
         score = support @ free
         b = int(np.argmax(score))
         if score[b] <= 0:
@@ -243,11 +271,11 @@ def detect(
     seg = (seg_px - np.tile(centre, 2)) / f
     tol = tolerance / f
     rng = np.random.default_rng(seed)
-    vps, owner = _vanishing_points(seg, tol, hypotheses, vanishing_points, rng)
+    lim = np.array([(0.5 + margin) * w / f, (0.5 + margin) * h / f])
+    vps, owner = _vanishing_points(seg, tol, hypotheses, vanishing_points, lim, rng)
 
     # the one in (or near) the frame with the most support is the picture's V
     length = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
-    lim = np.array([(0.5 + margin) * w / f, (0.5 + margin) * h / f])
     best, best_len = -1, 0.0
     for k, vh in enumerate(vps):
         if abs(vh[2]) < 1e-12:

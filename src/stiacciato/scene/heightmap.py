@@ -71,6 +71,10 @@ def solve(job: Job, vp: Point) -> tuple[tuple[Plane, ...], list[planes.PlaneFunc
     solved: dict[str, Plane] = {}
     for label in order:
         spec = specs[label]
+        if not (spec.main or spec.on or spec.height is not None or spec.height_at is not None):
+            why = "has no table in job.toml" if not spec.declared else "touches nothing and has no height"
+            raise StiacciatoError(f"{why}: give it main = true, on = \"MASTER\", height = G or "
+                                  "height_at = [x, y]", region=label)
         s = stats_of(label)
         ptype, how = classify(spec, s, vp, index[label] in horizon, index[label] in vertical)
         kind = ptype.split("-")[0]
@@ -94,15 +98,11 @@ def solve(job: Job, vp: Point) -> tuple[tuple[Plane, ...], list[planes.PlaneFunc
             reference, g_ref = contact, functions[spec.on](*contact)
         elif spec.height is not None:
             reference, g_ref = farthest_from_v(s, labels, ptype), spec.height
-        elif spec.height_at is not None:
+        else:  # height_at
             owner = height_from[label]
             x, y = nearest(spec.height_at[0]), nearest(spec.height_at[1])
             g_ref = min(1.0, max(0.0, functions[owner](float(x), float(y))))
             reference = farthest_from_v(s, labels, ptype)
-        else:
-            why = "has no table in job.toml" if not spec.declared else "touches nothing and has no height"
-            raise StiacciatoError(f"{why}: give it main = true, on = \"MASTER\", height = G or "
-                                  "height_at = [x, y]", region=label)
         fn = planes.make(kind, vp, reference, g_ref, label)
         functions[label] = fn
         solved[label] = Plane(label=label, index=index[label], type=ptype, classified=how,

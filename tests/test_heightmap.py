@@ -1,0 +1,248 @@
+"""The heightmap on synthetic scenes whose answer the spec's formulas give exactly."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from stiacciato import pipeline
+from stiacciato.job import load
+from stiacciato.scene import stage
+from conftest import poly, write_job
+
+XV, YV = 300.0, 100.0
+# two floor edges and a wall edge, all through V = (300, 100)
+LINES = "[[[0, 250], [200, 150]], [[599, 249.5], [400, 150]], [[0, 10], [200, 70]]]"
+
+SHAPES = [
+    poly("floor", [[0, 101], [599, 101], [599, 399], [0, 399]]),
+    poly("wall_left", [[0, 10], [200, 70], [200, 150], [0, 250]]),
+    poly("wall_right", [[400, 70], [599, 10], [599, 249.5], [400, 150]]),
+    poly("ceiling", [[200, 0], [400, 0], [350, 50], [250, 50]]),
+    poly("lamp", [[290, 52], [310, 70]], "rectangle"),
+    poly("figure", [[280, 200], [320, 300]], "rectangle"),
+    poly("table_front", [[420, 260], [500, 320]], "rectangle"),
+    poly("table_top", [[430, 240], [490, 240], [500, 259], [420, 259]]),
+    poly("bird", [[100, 300], [130, 320]], "rectangle"),
+    poly("angel", [[40, 330], [65, 330]], "circle"),
+]
+
+TOML = f"""
+title = "test scene"
+image = "painting.png"
+[segmentation]
+labelme = "regions.json"
+[perspective]
+lines = {LINES}
+[regions.floor]
+main = true
+[regions.wall_left]
+on = "floor"
+[regions.wall_right]
+on = "floor"
+[regions.ceiling]
+height = 0.6
+[regions.lamp]
+type = "frontal"
+on = "ceiling"
+contact = [300, 40]
+[regions.figure]
+type = "frontal"
+on = "floor"
+[regions.table_front]
+type = "frontal"
+on = "floor"
+[regions.table_top]
+type = "horizontal"
+on = "table_front"
+contact = [460, 260]
+[regions.bird]
+type = "frontal"
+height_at = [300, 250]
+[regions.angel]
+type = "frontal"
+height = 0.35
+"""
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    root = write_job(tmp_path_factory.mktemp("scene") / "job", TOML, SHAPES)
+    job = load(root)
+    hm, _, _ = stage.compute(job)
+    return job, hm
+
+
+def interior(job, label: str, margin: int = 2) -> np.ndarray:
+    k = job.names.index(label) + 1
+    return ndimage.binary_erosion(job.labels == k, iterations=margin)
+
+
+def check(hm, mask, expected) -> None:
+    ys, xs = np.nonzero(mask)
+    assert len(ys) > 50
+    want = expected(xs.astype(np.float64), ys.astype(np.float64))
+    np.testing.assert_allclose(hm.g[ys, xs], np.clip(want, 0, 1), atol=1e-6, rtol=0)
+
+
+def test_vanishing_point_least_squares(scene):
+    _, hm = scene
+    assert hm.vanishing_point == pytest.approx((XV, YV), abs=1e-9)
+
+
+def test_floor_ramp(scene):
+    job, hm = scene
+    check(hm, interior(job, "floor"), lambda x, y: (y - YV) / (399 - YV))
+    assert hm.g[399, 10] == pytest.approx(1.0)
+
+
+def test_frontal_figure_inherits_floor_grey_below_its_foot(scene):
+    job, hm = scene
+    g = (301 - YV) / (399 - YV)          # the pixel below the lowest row 300, at mean x 300
+    check(hm, job.labels == job.names.index("figure") + 1, lambda x, y: np.full_like(x, g))
+    p = {q.label: q for q in hm.planes}["figure"]
+    assert p.contact == (300.0, 301.0) and p.depth == 1 and p.type == "frontal"
+
+
+def _trapezoid_s(job, label, side):
+    ys, xs = np.nonzero(job.labels == job.names.index(label) + 1)
+    if side == "left":
+        return np.max((ys - YV) / (XV - xs)), xs.min()
+    return np.max((ys - YV) / (xs - XV)), xs.max()
+
+
+@pytest.mark.parametrize("label,side", [("wall_left", "left"), ("wall_right", "right")])
+def test_walls_from_the_bounding_trapezoid(scene, label, side):
+    job, hm = scene
+    s, x_edge = _trapezoid_s(job, label, side)
+    cy = YV + s * abs(XV - x_edge)
+    g_ref = (cy - YV) / (399 - YV)
+    plane = {q.label: q for q in hm.planes}[label]
+    assert plane.type == f"vertical-{side}" and plane.classified == "auto"
+    assert plane.contact == pytest.approx((x_edge, cy))
+    assert plane.g_ref == pytest.approx(g_ref, abs=1e-12)
+    check(hm, interior(job, label), lambda x, y: g_ref * np.abs(x - XV) / abs(x_edge - XV))
+    # the wall meets the floor along its bottom edge: both ramps agree on the tangent ray
+    xb = np.array([50.0, 150.0]) if side == "left" else np.array([450.0, 550.0])
+    yb = YV + s * np.abs(xb - XV)
+    wall = g_ref * np.abs(xb - XV) / abs(x_edge - XV)
+    floor = (yb - YV) / (399 - YV)
+    np.testing.assert_allclose(wall, floor, atol=1e-12)
+
+
+def test_ceiling_with_given_height(scene):
+    job, hm = scene
+    p = {q.label: q for q in hm.planes}["ceiling"]
+    assert p.type == "horizontal-upper" and p.classified == "auto" and p.depth == 0
+    assert p.reference[1] == 0.0
+    check(hm, interior(job, "ceiling"), lambda x, y: 0.6 * np.abs(y - YV) / 100.0)
+
+
+def test_lamp_hangs_from_the_ceiling(scene):
+    job, hm = scene
+    g = 0.6 * (YV - 40) / 100.0
+    check(hm, job.labels == job.names.index("lamp") + 1, lambda x, y: np.full_like(x, g))
+    assert {q.label: q for q in hm.planes}["lamp"].depth == 1
+
+
+def test_table_top_by_explicit_contact(scene):
+    job, hm = scene
+    g_front = (321 - YV) / (399 - YV)
+    check(hm, job.labels == job.names.index("table_front") + 1, lambda x, y: np.full_like(x, g_front))
+    p = {q.label: q for q in hm.planes}["table_top"]
+    assert p.type == "horizontal-lower" and p.classified == "declared" and p.depth == 2
+    check(hm, interior(job, "table_top"), lambda x, y: g_front * np.abs(y - YV) / (260 - YV))
+
+
+def test_height_at_reads_the_heightmap(scene):
+    job, hm = scene
+    g = (301 - YV) / (399 - YV)     # (300, 250) lies on the figure
+    check(hm, job.labels == job.names.index("bird") + 1, lambda x, y: np.full_like(x, g))
+    assert {q.label: q for q in hm.planes}["bird"].depth == 0
+
+
+def test_circle_and_painting_order(scene):
+    job, hm = scene
+    k = job.names.index("angel") + 1
+    assert job.labels[330, 40] == k and job.labels[330, 40 + 26] != k
+    check(hm, job.labels == k, lambda x, y: np.full_like(x, 0.35))
+    # the figure painted after the floor covers it
+    assert job.labels[250, 300] == job.names.index("figure") + 1
+
+
+def test_background_and_clipping(scene):
+    job, hm = scene
+    assert hm.report["background_pixels"] == int((job.labels == 0).sum())
+    assert (hm.g[job.labels == 0] == 0).all()
+    assert all(r["clipped_pixels"] == 0 for r in hm.report["regions"].values())
+    assert hm.g.dtype == np.float32 and hm.g.min() >= 0 and hm.g.max() <= 1
+
+
+def test_build_writes_spec_outputs(tmp_path):
+    root = write_job(tmp_path / "job", TOML, SHAPES)
+    result = pipeline.build(root, until="heightmap")
+    out = root / "out"
+    for name in ("heightmap.png", "heightmap.npy", "report.json", "overview.png", "labels.png"):
+        assert (out / name).is_file(), name
+    import cv2
+    png = cv2.imread(str(out / "heightmap.png"), cv2.IMREAD_UNCHANGED)
+    g = np.load(out / "heightmap.npy")
+    assert png.dtype == np.uint16 and g.dtype == np.float32 and g.shape == (400, 600)
+    np.testing.assert_array_equal(png, np.rint(g.astype(np.float64) * 65535).astype(np.uint16))
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["vanishing_point"] == pytest.approx([XV, YV])
+    reg = rep["regions"]["table_top"]
+    for key in ("type", "classified", "master", "contact", "reference", "g_ref", "depth", "pixels",
+                "clipped_pixels"):
+        assert key in reg
+    assert reg["master"] == "table_front" and reg["contact"] == [460.0, 260.0]
+    assert "heightmap" in rep["timings_s"] and result.report == rep
+    assert not list(out.glob(".build-*"))
+
+
+def test_label_map_indexed_and_rgb(tmp_path):
+    import cv2
+    lab = np.zeros((200, 300), np.uint16)
+    lab[100:, :] = 7
+    lab[120:180, 140:160] = 300
+    toml = """image = "painting.png"
+[segmentation]
+labels = "regions.png"
+[perspective]
+vanishing_point = [150, 50]
+[regions.ground]
+main = true
+label = 7
+[regions.man]
+type = "frontal"
+on = "ground"
+label = 300
+"""
+    root = write_job(tmp_path / "idx", toml, None, size=(300, 200))
+    cv2.imwrite(str(root / "regions.png"), lab)
+    hm, _, _ = stage.compute(load(root))
+    assert hm.g[150, 10] == pytest.approx((150 - 50) / (199 - 50), abs=1e-6)
+    assert hm.g[150, 150] == pytest.approx((180 - 50) / (199 - 50), abs=1e-6)
+
+    rgb = np.zeros((200, 300, 3), np.uint8)
+    rgb[100:] = (10, 200, 30)
+    rgb[120:180, 140:160] = (255, 0, 0)
+    toml_rgb = toml.replace("label = 7", 'color = "#0ac81e"').replace("label = 300", 'color = "#ff0000"')
+    root = write_job(tmp_path / "rgb", toml_rgb, None, size=(300, 200))
+    cv2.imwrite(str(root / "regions.png"), rgb[:, :, ::-1])
+    hm2, _, _ = stage.compute(load(root))
+    np.testing.assert_array_equal(hm.g, hm2.g)
+
+
+def test_labelme_vanishing_lines_count(tmp_path):
+    shapes = [poly("floor", [[0, 101], [599, 101], [599, 399], [0, 399]]),
+              poly("vanishing", [[0, 250], [200, 150]], "line"),
+              poly("vanishing", [[599, 249.5], [400, 150]], "line")]
+    toml = 'image = "painting.png"\n[segmentation]\nlabelme = "regions.json"\n[regions.floor]\nmain = true\n'
+    job = load(write_job(tmp_path / "j", toml, shapes))
+    assert len(job.lines) == 2
+    hm, section, _ = stage.compute(job)
+    assert hm.vanishing_point == pytest.approx((XV, YV))

@@ -1,0 +1,181 @@
+"""Every user mistake: one line on stderr naming the file/region, exit 2, no traceback,
+and nothing written."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from stiacciato.cli import main
+from conftest import poly, write_job
+
+FLOOR = poly("floor", [[0, 101], [599, 101], [599, 399], [0, 399]])
+BASE = """image = "painting.png"
+[segmentation]
+labelme = "regions.json"
+[perspective]
+lines = [[[0, 250], [200, 150]], [[599, 249.5], [400, 150]]]
+[regions.floor]
+main = true
+"""
+
+
+def refuse(root, *needles: str, command: str = "build") -> str:
+    result = CliRunner().invoke(main, [command, str(root)])
+    assert result.exit_code == 2, result.output
+    err = result.stderr.strip()
+    assert "\n" not in err and "Traceback" not in result.output
+    assert err.startswith("stiacciato: error: ")
+    for n in needles:
+        assert n in err, err
+    assert not (root / "out" / "heightmap.png").exists() if root.is_dir() else True
+    return err
+
+
+def job(tmp_path, toml: str, shapes=None, **kw):
+    return write_job(tmp_path / "job", toml, [FLOOR] + (shapes or []), **kw)
+
+
+def test_parallel_lines(tmp_path):
+    toml = BASE.replace("[[599, 249.5], [400, 150]]", "[[0, 300], [200, 200]]")
+    refuse(job(tmp_path, toml), "job.toml", "parallel")
+
+
+def test_unclassifiable_region(tmp_path):
+    toml = BASE + '[regions.box]\non = "floor"\n'
+    refuse(job(tmp_path, toml, [poly("box", [[20, 300], [60, 350]], "rectangle")]),
+           "region 'box'", "cannot be classified", "type")
+
+
+def test_region_crossing_the_horizon_on_both_sides(tmp_path):
+    toml = BASE + '[regions.band]\nheight = 0.2\n'
+    refuse(job(tmp_path, toml, [poly("band", [[100, 90], [500, 110]], "rectangle")]),
+           "region 'band'", "both sides")
+
+
+def test_missing_contact(tmp_path):
+    toml = BASE + ('[regions.front]\ntype = "frontal"\non = "floor"\n'
+                   '[regions.top]\ntype = "horizontal-lower"\non = "front"\n')
+    shapes = [poly("front", [[400, 260], [500, 320]], "rectangle"),
+              poly("top", [[400, 240], [500, 259]], "rectangle")]
+    refuse(job(tmp_path, toml, shapes), "region 'top'", "contact")
+
+
+def test_cycle(tmp_path):
+    toml = BASE + ('[regions.a]\ntype = "frontal"\non = "b"\n'
+                   '[regions.b]\ntype = "frontal"\non = "a"\n')
+    shapes = [poly("a", [[100, 200], [150, 250]], "rectangle"),
+              poly("b", [[300, 200], [350, 250]], "rectangle")]
+    err = refuse(job(tmp_path, toml, shapes), "cycle")
+    assert "a on b on a" in err
+
+
+def test_master_that_does_not_exist(tmp_path):
+    toml = BASE + '[regions.a]\ntype = "frontal"\non = "ghost"\n'
+    refuse(job(tmp_path, toml, [poly("a", [[100, 200], [150, 250]], "rectangle")]),
+           "region 'a'", "ghost")
+
+
+def test_two_main_planes(tmp_path):
+    toml = BASE + '[regions.other]\nmain = true\n'
+    refuse(job(tmp_path, toml, [poly("other", [[100, 200], [150, 250]], "rectangle")]),
+           "job.toml", "main")
+
+
+def test_unknown_key(tmp_path):
+    toml = BASE + '[regions.a]\ntype = "frontal"\nonn = "floor"\n'
+    refuse(job(tmp_path, toml, [poly("a", [[100, 200], [150, 250]], "rectangle")]),
+           "job.toml", "region 'a'", "unknown key 'onn'")
+
+
+def test_unknown_top_level_key(tmp_path):
+    refuse(job(tmp_path, BASE + 'colour = "red"\n'), "job.toml", "unknown key 'colour'")
+
+
+def test_missing_image(tmp_path):
+    root = job(tmp_path, BASE)
+    (root / "painting.png").unlink()
+    refuse(root, "painting.png", "not found")
+
+
+def test_corrupt_image(tmp_path):
+    root = job(tmp_path, BASE)
+    (root / "painting.png").write_bytes(b"\x89PNG\r\n\x1a\nnot really")
+    refuse(root, "painting.png", "corrupt")
+
+
+def test_malformed_json(tmp_path):
+    root = job(tmp_path, BASE)
+    (root / "regions.json").write_text('{"shapes": [\n  {"label": "floor",,}]}')
+    err = refuse(root, "regions.json:2", "malformed JSON")
+
+
+def test_malformed_toml(tmp_path):
+    err = refuse(job(tmp_path, BASE + "[regions.a\n"), "job.toml", "malformed TOML")
+
+
+def test_label_map_of_the_wrong_size(tmp_path):
+    import cv2
+    toml = BASE.replace('labelme = "regions.json"', 'labels = "regions.png"').replace(
+        "main = true", "main = true\nlabel = 1")
+    root = job(tmp_path, toml)
+    cv2.imwrite(str(root / "regions.png"), np.ones((10, 10), np.uint8))
+    refuse(root, "regions.png", "10x10", "600x400")
+
+
+def test_labelme_size_mismatch(tmp_path):
+    root = job(tmp_path, BASE, labelme_extra={"imageWidth": 640})
+    refuse(root, "regions.json", "640x400")
+
+
+def test_table_without_label(tmp_path):
+    toml = BASE + '[regions.ghost]\ntype = "frontal"\nheight = 0.2\n'
+    refuse(job(tmp_path, toml), "job.toml", "region 'ghost'", "no shape")
+
+
+def test_label_without_table_when_built(tmp_path):
+    refuse(job(tmp_path, BASE, [poly("stranger", [[100, 200], [150, 250]], "rectangle")]),
+           "region 'stranger'", "no table")
+
+
+def test_missing_job_toml(tmp_path):
+    (tmp_path / "empty").mkdir()
+    refuse(tmp_path / "empty", "job.toml", "not found")
+
+
+def test_height_and_on_contradict(tmp_path):
+    toml = BASE + '[regions.a]\ntype = "frontal"\non = "floor"\nheight = 0.3\n'
+    refuse(job(tmp_path, toml, [poly("a", [[100, 200], [150, 250]], "rectangle")]),
+           "region 'a'", "contradict")
+
+
+def test_check_refuses_too(tmp_path):
+    toml = BASE + '[regions.a]\ntype = "frontal"\non = "b"\n[regions.b]\ntype = "frontal"\non = "a"\n'
+    shapes = [poly("a", [[100, 200], [150, 250]], "rectangle"),
+              poly("b", [[300, 200], [350, 250]], "rectangle")]
+    refuse(job(tmp_path, toml, shapes), "cycle", command="check")
+
+
+def test_failed_build_leaves_earlier_outputs(tmp_path):
+    root = job(tmp_path, BASE)
+    ok = CliRunner().invoke(main, ["build", str(root), "--until", "heightmap"])
+    assert ok.exit_code == 0, ok.output
+    before = {p.name: p.read_bytes() for p in (root / "out").iterdir()}
+    cfg = root / "job.toml"
+    cfg.write_text(BASE.replace("[[599, 249.5], [400, 150]]", "[[0, 300], [200, 200]]"))
+    refuse_result = CliRunner().invoke(main, ["build", str(root), "--until", "heightmap"])
+    assert refuse_result.exit_code == 2
+    after = {p.name: p.read_bytes() for p in (root / "out").iterdir()}
+    assert before == after
+
+
+def test_check_prints_table_and_writes_nothing(tmp_path):
+    toml = BASE + '[regions.man]\ntype = "frontal"\non = "floor"\n'
+    root = job(tmp_path, toml, [poly("man", [[280, 200], [320, 300]], "rectangle")])
+    result = CliRunner().invoke(main, ["check", str(root)])
+    assert result.exit_code == 0, result.output
+    assert "man" in result.output and "frontal" in result.output and "on floor" in result.output
+    assert not (root / "out").exists()
