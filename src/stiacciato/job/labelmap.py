@@ -39,10 +39,7 @@ def _indexed(raw: np.ndarray, specs: dict[str, RegionSpec], path: Path):
             raise StiacciatoError(f"label {spec.index} is claimed by '{by_value[spec.index]}' too",
                                   file=path, region=spec.label)
         by_value[spec.index] = spec.label
-    values = np.unique(raw)
-    values = values[values != 0]
-    return _relabel(raw.astype(np.int64), [int(v) for v in values], by_value,
-                    lambda v: f"label-{v}", path)
+    return _relabel(raw, by_value, lambda v: f"label-{v}", path)
 
 
 def _coloured(rgb: np.ndarray, specs: dict[str, RegionSpec], path: Path):
@@ -61,22 +58,20 @@ def _coloured(rgb: np.ndarray, specs: dict[str, RegionSpec], path: Path):
             raise StiacciatoError(f"colour is claimed by '{by_value[value]}' too", file=path,
                                   region=spec.label)
         by_value[value] = spec.label
-    values = np.unique(packed)
-    values = values[values != 0]
-    return _relabel(packed, [int(v) for v in values], by_value, lambda v: f"#{v:06x}", path)
+    return _relabel(packed, by_value, lambda v: f"#{v:06x}", path)
 
 
-def _relabel(raw: np.ndarray, values: list[int], by_value: dict[int, str], default_name, path: Path):
-    present = set(values)
+def _relabel(raw: np.ndarray, by_value: dict[int, str], default_name, path: Path):
+    """Values 1..k in increasing order of the map's own values (a look-up table, no sort)."""
+    flat = raw.ravel()
+    present = np.bincount(flat, minlength=1) > 0
+    present[0] = False
+    values = np.flatnonzero(present)
     for value, label in by_value.items():
-        if value not in present:
+        if value >= len(present) or not present[value]:
             raise StiacciatoError("its value is not in the label map", file=path, region=label)
-    lut_values = np.asarray(values, dtype=np.int64)
-    labels = np.zeros(raw.shape, dtype=np.int32)
-    if values:
-        pos = np.searchsorted(lut_values, raw)
-        pos = np.clip(pos, 0, len(values) - 1)
-        hit = lut_values[pos] == raw
-        labels[hit] = (pos[hit] + 1).astype(np.int32)
-    names = tuple(by_value.get(v, default_name(v)) for v in values)
+    lut = np.zeros(len(present), dtype=np.int32)
+    lut[values] = np.arange(1, len(values) + 1, dtype=np.int32)
+    labels = lut[raw]
+    names = tuple(by_value.get(int(v), default_name(int(v))) for v in values)
     return labels, names

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from scipy import ndimage
 
 from .model import Heightmap
 
@@ -46,32 +47,35 @@ def draw(image: np.ndarray, hm: Heightmap, extra: list[tuple[str, np.ndarray]] |
     else:
         labels = hm.labels
     canvas = (base.astype(np.float32) * 0.6).astype(np.uint8)
-    tint = np.zeros_like(canvas)
+    lut = np.zeros((len(hm.planes) + 1, 3), np.uint8)
     for p in hm.planes:
-        colour = COLOURS["main"] if p.main else COLOURS.get(p.type, (200, 200, 200))
-        tint[labels == p.index] = colour
-    canvas = cv2.addWeighted(canvas, 1.0, tint, 0.35, 0)
+        lut[p.index] = _colour(p)
+    canvas = cv2.addWeighted(canvas, 1.0, lut[labels], 0.35, 0)
     thick = max(1, round(max(canvas.shape[:2]) / 900))
     font = max(0.4, max(canvas.shape[:2]) / 2400)
 
     def px(pt) -> tuple[int, int]:
         return (int(round(pt[0] * scale)), int(round(pt[1] * scale)))
 
-    for p in hm.planes:
-        mask = (labels == p.index).astype(np.uint8)
-        colour = COLOURS["main"] if p.main else COLOURS.get(p.type, (200, 200, 200))
-        contours, _ = cv2.findContours(mask, cv2.RETR_LIST, cv2.CHAIN_APPROX_SIMPLE)
-        cv2.drawContours(canvas, contours, -1, colour, thick, cv2.LINE_AA)
-        if mask.any():
-            dist = cv2.distanceTransform(mask, cv2.DIST_L2, 3)
-            y, x = np.unravel_index(int(np.argmax(dist)), dist.shape)
-            text = f"{p.label} ({_short(p)})"
-            (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, font, thick)
-            org = (int(x - tw / 2), int(y + th / 2))
-            cv2.putText(canvas, text, org, cv2.FONT_HERSHEY_SIMPLEX, font, (0, 0, 0), thick + 2,
-                        cv2.LINE_AA)
-            cv2.putText(canvas, text, org, cv2.FONT_HERSHEY_SIMPLEX, font, (255, 255, 255), thick,
-                        cv2.LINE_AA)
+    boxes = ndimage.find_objects(labels, max_label=len(hm.planes))
+    for p, box in zip(hm.planes, boxes):
+        if box is None:
+            continue
+        r0, c0 = max(0, box[0].start - 1), max(0, box[1].start - 1)
+        sub = labels[r0:box[0].stop + 1, c0:box[1].stop + 1]
+        mask = (sub == p.index).astype(np.uint8)
+        contours, _ = cv2.findContours(mask, cv2.RETR_LIST, cv2.CHAIN_APPROX_SIMPLE,
+                                       offset=(c0, r0))
+        cv2.drawContours(canvas, contours, -1, _colour(p), thick, cv2.LINE_AA)
+        dist = cv2.distanceTransform(mask, cv2.DIST_L2, 3)
+        y, x = np.unravel_index(int(np.argmax(dist)), dist.shape)
+        text = f"{p.label} ({_short(p)})"
+        (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, font, thick)
+        org = (int(x + c0 - tw / 2), int(y + r0 + th / 2))
+        cv2.putText(canvas, text, org, cv2.FONT_HERSHEY_SIMPLEX, font, (0, 0, 0), thick + 2,
+                    cv2.LINE_AA)
+        cv2.putText(canvas, text, org, cv2.FONT_HERSHEY_SIMPLEX, font, (255, 255, 255), thick,
+                    cv2.LINE_AA)
     xv, yv = hm.vanishing_point
     h, w = canvas.shape[:2]
     hy = int(round(yv * scale))
@@ -98,6 +102,10 @@ def draw(image: np.ndarray, hm: Heightmap, extra: list[tuple[str, np.ndarray]] |
                 cv2.circle(canvas, (int(pt[0]), int(pt[1])), 3 * thick, (255, 0, 255), -1)
     _legend(canvas, font, thick)
     return canvas
+
+
+def _colour(p) -> tuple[int, int, int]:
+    return COLOURS["main"] if p.main else COLOURS.get(p.type, (200, 200, 200))
 
 
 def _short(p) -> str:
