@@ -1,0 +1,213 @@
+"""G-code for GRBL 1.1: the writer, scan-line simplification, and the dialect's limits.
+
+GRBL 1.1 keeps an 80-byte line buffer (so at most 79 characters before the newline), knows a
+fixed set of G and M words (no G64 path blending, no M6 tool change), and reads "(...)"
+comments. Tool changes are an M5 / retract / "(MSG,...)" / M0 pause, or one file per tool.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..errors import StiacciatoError
+from ..files import write_text
+from .model import Pass, Toolpath
+
+MAX_LINE = 79
+# Every G and M word GRBL 1.1 accepts (its wiki's "G-code commands" list).
+GRBL_G = {"0", "1", "2", "3", "4", "10", "17", "18", "19", "20", "21", "28", "28.1", "30",
+          "30.1", "38.2", "38.3", "38.4", "38.5", "40", "43.1", "49", "53", "54", "55", "56",
+          "57", "58", "59", "61", "80", "90", "91", "91.1", "92", "92.1", "93", "94"}
+GRBL_M = {"0", "1", "2", "3", "4", "5", "7", "8", "9", "30", "56"}
+GRBL_LETTERS = set("FGIJKLMNPRSTXYZ")
+_WORD = re.compile(r"([A-Za-z])\s*([-+]?(?:\d+\.?\d*|\.\d+))")
+_COMMENT = re.compile(r"\([^)]*\)|;.*$")
+_COMMENTS_ALL = re.compile(r"\([^)\n]*\)|;[^\n]*")
+_LETTER = re.compile(r"[A-Z]")
+_GWORD = re.compile(r"G\s*([-+]?\d+(?:\.\d+)?)")
+_MWORD = re.compile(r"M\s*([-+]?\d+(?:\.\d+)?)")
+
+
+def simplify(z: np.ndarray, tol: float, keep: np.ndarray | None = None) -> np.ndarray:
+    """Douglas–Peucker on many scan lines at once: which samples to keep, within `tol` in z.
+
+    `z` is (lines, n) over evenly spaced x; the result keeps both ends of every line (and any
+    sample `keep` forces) and guarantees every dropped sample lies within `tol` of the chord
+    between its kept neighbours. All lines split in parallel: each round splits every segment
+    still out of tolerance at its worst sample, so the rounds equal the recursion depth of the
+    classic algorithm, each a handful of numpy passes.
+    """
+    z = np.ascontiguousarray(z, dtype=np.float32)
+    lines, n = z.shape
+    out = np.zeros((lines, n), dtype=bool) if keep is None else keep.astype(bool, copy=True)
+    if n == 0:
+        return out
+    out[:, 0] = out[:, -1] = True
+    if n <= 2:
+        return out
+    idx = np.arange(n, dtype=np.int32)
+    active = np.arange(lines)
+    while active.size:
+        zz, kk = z[active], out[active]
+        prev = np.where(kk, idx, 0)
+        np.maximum.accumulate(prev, axis=1, out=prev)
+        nxt = np.where(kk, idx, n - 1)[:, ::-1]
+        nxt = np.minimum.accumulate(nxt, axis=1)[:, ::-1]
+        zp = np.take_along_axis(zz, prev, 1)
+        zn = np.take_along_axis(zz, nxt, 1)
+        span = np.maximum(nxt - prev, 1).astype(np.float32)
+        err = np.abs(zz - (zp + (zn - zp) * ((idx - prev) / span)))
+        err[kk] = 0.0
+        flat = err.ravel()
+        kflat = kk.ravel()
+        starts = np.flatnonzero(kflat)
+        seg = np.cumsum(kflat) - 1
+        segmax = np.maximum.reduceat(flat, starts)
+        cand = np.flatnonzero((flat > tol) & (flat == segmax[seg]))
+        if not cand.size:
+            break
+        _, first = np.unique(seg[cand], return_index=True)
+        pick = cand[first]
+        r, c = np.divmod(pick, n)
+        out[active[r], c] = True
+        active = active[np.unique(r)]
+    return out
+
+
+def fmt(v: float) -> str:
+    """A coordinate to 0.001 mm without trailing zeros ("12.5", "-0.012", "0")."""
+    s = f"{v:.3f}".rstrip("0").rstrip(".")
+    return "0" if s in ("-0", "") else s
+
+
+def _comment(text: str) -> str:
+    """A GRBL-safe comment: ASCII, no nested parentheses, within the line limit."""
+    clean = "".join(ch if 32 <= ord(ch) < 127 and ch not in "()" else " " for ch in text)
+    clean = " ".join(clean.split())
+    return f"({clean[: MAX_LINE - 2]})"
+
+
+def tool_label(p: Pass) -> str:
+    t = p.tool
+    shape = {"flat": "flat", "ball": "ball", "v": f"V{t.angle_deg:g}"}[t.shape]
+    return f"{t.name} {t.diameter_mm:g} mm {shape}"
+
+
+def pass_lines(p: Pass, safe_z: float, clear_z: float) -> list[str]:
+    """The moves of one pass: per run, rapid over the start, plunge at plunge feed, cut, retract."""
+    t = p.tool
+    feed, plunge = fmt(t.feed_mm_min), fmt(t.plunge_mm_min)
+    lines: list[str] = []
+    out = lines.append
+    sz, cz = fmt(safe_z), fmt(clear_z)
+    for run in p.runs:
+        xs = [fmt(v) for v in run[:, 0]]
+        ys = [fmt(v) for v in run[:, 1]]
+        zs = [fmt(v) for v in run[:, 2]]
+        out(f"G0 X{xs[0]} Y{ys[0]}")
+        out(f"G0 Z{cz}")
+        out(f"G1 Z{zs[0]} F{plunge}")
+        px, py, pz = xs[0], ys[0], zs[0]
+        first = True
+        for x, y, z in zip(xs[1:], ys[1:], zs[1:]):
+            words = []
+            if x != px:
+                words.append("X" + x)
+            if y != py:
+                words.append("Y" + y)
+            if z != pz:
+                words.append("Z" + z)
+            if not words:
+                continue
+            if first:
+                words.append("F" + feed)
+                first = False
+            out(" ".join(words))
+            px, py, pz = x, y, z
+        out(f"G0 Z{sz}")
+    return lines
+
+
+def program_lines(tp: Toolpath, passes: Iterable[Pass], title: str, rpm_dwell_s: float = 3.0,
+                  ) -> list[str]:
+    """A whole GRBL file for `passes`: header, each tool (M0 pause between), end with M30."""
+    passes = list(passes)
+    w, h, th = tp.stock_mm
+    safe = tp.safe_z_mm
+    clear = min(1.0, safe)
+    lines = [
+        _comment(f"stiacciato {__version__}: {title}"),
+        _comment(f"stock {w:g} x {h:g} x {th:g} mm; X0 Y0 lower left; Z0 stock top"),
+        _comment("tools: " + ", ".join(tool_label(p) for p in passes)),
+        "G21 G90 G17 G94",
+        "M5",
+        f"G0 Z{fmt(safe)}",
+    ]
+    for k, p in enumerate(passes):
+        lines.append(_comment(f"{p.role} with {tool_label(p)} along {p.direction.upper()}"))
+        if k > 0:
+            lines += ["M5", f"G0 Z{fmt(safe)}", "G0 X0 Y0",
+                      _comment(f"MSG,Change to {tool_label(p)}; set Z0 on stock top; resume"),
+                      "M0"]
+        else:
+            lines.append(_comment(f"MSG,Load {tool_label(p)}; Z0 on the stock top"))
+        lines.append(f"M3 S{fmt(p.tool.spindle_rpm)}")
+        lines.append(f"G4 P{fmt(rpm_dwell_s)}")
+        lines += pass_lines(p, safe, clear)
+    lines += ["M5", f"G0 Z{fmt(safe)}", "G0 X0 Y0", "M30"]
+    return lines
+
+
+def check_grbl(lines: list[str]) -> None:
+    """Refuse anything GRBL 1.1 would reject: long lines, unknown words (a bug if it fires).
+
+    Checked over the whole text at once (C-speed regexes); the slow per-line pass only runs
+    to name the line once something is wrong.
+    """
+    if lines and max(map(len, lines)) > MAX_LINE:
+        n = next(i for i, line in enumerate(lines, 1) if len(line) > MAX_LINE)
+        raise StiacciatoError(f"G-code line {n} is {len(lines[n - 1])} characters (GRBL takes 79)")
+    code = _COMMENTS_ALL.sub("", "\n".join(lines)).upper()
+    letters = set(_LETTER.findall(code))
+    gs = {_num(v) for v in set(_GWORD.findall(code))}
+    ms = {_num(v) for v in set(_MWORD.findall(code))}
+    if letters <= GRBL_LETTERS and gs <= GRBL_G and ms <= GRBL_M:
+        return
+    for n, line in enumerate(lines, 1):
+        for letter, value in _WORD.findall(_COMMENT.sub("", line)):
+            letter = letter.upper()
+            if letter not in GRBL_LETTERS:
+                raise StiacciatoError(f"G-code line {n}: GRBL 1.1 has no '{letter}' word")
+            if letter == "G" and _num(value) not in GRBL_G:
+                raise StiacciatoError(f"G-code line {n}: GRBL 1.1 does not know G{value}")
+            if letter == "M" and _num(value) not in GRBL_M:
+                raise StiacciatoError(f"G-code line {n}: GRBL 1.1 does not know M{value}")
+    raise StiacciatoError("G-code has a word GRBL 1.1 rejects")
+
+
+def _num(value: str) -> str:
+    v = float(value)
+    return str(int(v)) if v == int(v) else f"{v:g}"
+
+
+def write(tp: Toolpath, out_dir: Path, title: str, split_tools: bool = False) -> list[Path]:
+    """Write relief.gcode (M0 between tools) or one relief-N-ROLE.gcode per tool."""
+    groups = [[p] for p in tp.passes] if split_tools else [list(tp.passes)]
+    paths = []
+    for k, group in enumerate(groups, 1):
+        name = "relief.gcode" if not split_tools else f"relief-{k}-{group[0].role}.gcode"
+        lines = program_lines(tp, group, title)
+        check_grbl(lines)
+        path = out_dir / name
+        write_text(path, "\n".join(lines) + "\n")
+        paths.append(path)
+    return paths
+
+
+def path_length_mm(run: np.ndarray) -> float:
+    return float(np.sum(np.linalg.norm(np.diff(run, axis=0), axis=1))) if len(run) > 1 else 0.0

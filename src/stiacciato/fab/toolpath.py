@@ -1,0 +1,254 @@
+"""Raster toolpaths from the millimetre heightmap: flat roughing in step-downs, ball finishing.
+
+The strategy of LinuxCNC's image-to-gcode and pngcam, vectorised: the tool-tip height at every
+pixel is the grey dilation of the surface with the tool profile (tools.py), scan lines run along
+pixel rows (X) or columns (Y) at the step-over rounded down to whole pixels, and each scan line
+is simplified by Douglas–Peucker within half the profile's tolerance.
+
+Frames: work X0 Y0 is the relief's lower-left corner (relief/model.py), Z0 the stock top, level
+with the relief's highest point; the stock's extra thickness stays at the back. Finishing runs
+one continuous zigzag; the step from one line to the next climbs to the highest tip height
+along that edge segment so it never cuts the target. Roughing cuts each level only where the
+level removes material and leaves `allowance_mm` on the surface.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import StiacciatoError
+from ..profiles import Cnc, Tool
+from ..relief.model import Relief
+from .gcode import simplify
+from .model import Pass, Toolpath
+from .tools import compensate
+
+DIRECTIONS = ("x", "y", "both")
+
+
+@dataclass(frozen=True)
+class Settings:
+    direction: str = "x"           # finishing scan lines along x, y or both
+    allowance_mm: float = 0.3      # stock the roughing leaves on the surface for the finish
+    stepover_mm: float | None = None   # finishing step-over; None: the finishing tool's
+    finish_tool: str | None = None     # tool names; None: the first finish / rough tool
+    rough_tool: str | None = None
+    rough: bool = True             # False: finish only (soft material, shallow relief)
+
+
+def pick_tools(cnc: Cnc, s: Settings) -> tuple[Tool | None, Tool]:
+    """The roughing tool (or None) and the finishing tool from the profile's tool table."""
+    by_name = {t.name: t for t in cnc.tools}
+    for name in (s.finish_tool, s.rough_tool):
+        if name is not None and name not in by_name:
+            raise StiacciatoError(f"no tool '{name}' in the profile (tools: {', '.join(by_name)})")
+    finish = by_name[s.finish_tool] if s.finish_tool else next(
+        (t for t in cnc.tools if t.role == "finish"), None)
+    if finish is None:
+        raise StiacciatoError("the profile has no finishing tool (role = \"finish\")")
+    rough = None
+    if s.rough:
+        rough = by_name[s.rough_tool] if s.rough_tool else next(
+            (t for t in cnc.tools if t.role == "rough"), None)
+    return rough, finish
+
+
+def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
+         work_area_mm: tuple[float, float, float] | None = None, progress=None) -> Toolpath:
+    """Check the job fits the machine, stock and tools, then plan roughing and finishing."""
+    say = progress or (lambda msg, frac=None: None)
+    if settings.direction not in DIRECTIONS:
+        raise StiacciatoError(f"direction must be one of {', '.join(DIRECTIONS)}, "
+                              f"not '{settings.direction}'")
+    if not settings.allowance_mm >= 0:
+        raise StiacciatoError("allowance_mm must be zero or more")
+    z = np.asarray(relief.z, dtype=np.float32)
+    mm = float(relief.mm_per_px)
+    rows, cols = z.shape
+    width, height = relief.width_mm, relief.height_mm
+    z_top = float(z.max())
+    rough, finish = pick_tools(cnc, settings)
+    if work_area_mm is not None and (width > work_area_mm[0] + 1e-6 or height > work_area_mm[1] + 1e-6):
+        raise StiacciatoError(f"the relief ({width:.1f} x {height:.1f} mm) is larger than the "
+                              f"machine's work area ({work_area_mm[0]:g} x {work_area_mm[1]:g} mm)")
+    if z_top > cnc.stock_thickness_mm + 1e-6:
+        raise StiacciatoError(f"the relief is {z_top:.2f} mm thick, deeper than the stock "
+                              f"({cnc.stock_thickness_mm:g} mm): use thicker stock or a "
+                              f"thinner relief")
+    stepover = settings.stepover_mm if settings.stepover_mm is not None else finish.stepover_mm
+    for tool, so in ((finish, stepover), (rough, rough.stepover_mm if rough else 1.0)):
+        if tool is None:
+            continue
+        if tool.diameter_mm > min(width, height):
+            raise StiacciatoError(f"tool '{tool.name}' ({tool.diameter_mm:g} mm) is larger than "
+                                  f"the relief ({width:.1f} x {height:.1f} mm)")
+        if not so > 0:
+            raise StiacciatoError(f"tool '{tool.name}': step-over must be positive, not {so:g}")
+        if so > tool.diameter_mm:
+            raise StiacciatoError(f"tool '{tool.name}': step-over {so:g} mm is wider than the "
+                                  f"tool ({tool.diameter_mm:g} mm) and would leave ridges")
+        if tool.diameter_mm / 2 < mm:
+            raise StiacciatoError(f"tool '{tool.name}' ({tool.diameter_mm:g} mm) is finer than "
+                                  f"two pixels ({mm:g} mm each): use a finer relief")
+    work = z - np.float32(z_top)            # work Z of the target surface (<= 0)
+    tol = cnc.tolerance_mm
+    passes: list[Pass] = []
+    report: dict = {}
+
+    say("gcode: finishing tool compensation", 0.1)
+    tip_f = compensate(work, finish, mm)
+    deepest = -float(tip_f.min())
+    if deepest > finish.flute_length_mm + 1e-6:
+        raise StiacciatoError(f"the relief needs a cut {deepest:.2f} mm deep, beyond the reach "
+                              f"of tool '{finish.name}' ({finish.flute_length_mm:g} mm flutes)")
+
+    if rough is not None and rough.shape != "flat":
+        raise StiacciatoError(f"roughing tool '{rough.name}' must be a flat end mill")
+    if rough is not None:
+        say("gcode: roughing", 0.3)
+        tip_r = compensate(work, rough, mm) + np.float32(settings.allowance_mm)
+        r_deep = -float(tip_r.min())
+        if r_deep > rough.flute_length_mm + 1e-6:
+            raise StiacciatoError(f"the relief needs roughing {r_deep:.2f} mm deep, beyond the "
+                                  f"reach of tool '{rough.name}' ({rough.flute_length_mm:g} mm)")
+        if r_deep > 0:
+            passes.append(_rough(tip_r, rough, mm, settings.allowance_mm, tol))
+        else:
+            report["roughing"] = "skipped: nothing to remove beyond the allowance"
+
+    say("gcode: finishing paths", 0.6)
+    dirs = ("x", "y") if settings.direction == "both" else (settings.direction,)
+    for d in dirs:
+        passes.append(_finish(tip_f, finish, mm, stepover, d, tol / 2.0))
+    tp = Toolpath(passes=tuple(passes), mm_per_px=mm, shape=(rows, cols), z_top_mm=z_top,
+                  stock_mm=(round(width, 3), round(height, 3), cnc.stock_thickness_mm),
+                  safe_z_mm=cnc.safe_z_mm, report=report)
+    return tp
+
+
+def _to_work(cols_px: np.ndarray, rows_px: np.ndarray, z: np.ndarray, rows: int, mm: float,
+             ) -> np.ndarray:
+    """Pixel (column, row, z) to work (x, y, z) mm, rounded to the G-code's 0.001 mm."""
+    pts = np.empty((len(z), 3), dtype=np.float64)
+    pts[:, 0] = cols_px * mm
+    pts[:, 1] = (rows - 1 - rows_px) * mm
+    pts[:, 2] = z
+    return np.round(pts, 3) + 0.0   # + 0.0 turns -0.0 into 0.0
+
+
+def _scan_lines(n: int, step_px: int) -> np.ndarray:
+    idx = np.arange(0, n, step_px)
+    return idx if idx[-1] == n - 1 else np.append(idx, n - 1)
+
+
+def _finish(tip: np.ndarray, tool: Tool, mm: float, stepover: float, direction: str,
+            tol: float) -> Pass:
+    """One continuous zigzag along X (rows) or Y (columns), links climbing over the edge."""
+    rows = tip.shape[0]
+    grid = tip if direction == "x" else tip.T          # lines are the rows of `grid`
+    step_px = max(1, int(np.floor(stepover / mm + 1e-9)))
+    lines = _scan_lines(grid.shape[0], step_px)
+    zl = _along(grid[lines])
+    keep = simplify(zl, tol)
+    n = grid.shape[1]
+    xs_all = np.arange(n)
+    chunks: list[np.ndarray] = []
+    for k, li in enumerate(lines):
+        cols_k = xs_all[keep[k]]
+        if k % 2:
+            cols_k = cols_k[::-1]
+        zk = zl[k, cols_k]
+        line_pts = np.stack([cols_k, np.full(len(cols_k), li), zk], axis=1).astype(np.float64)
+        if k + 1 < len(lines):
+            edge = cols_k[-1]
+            nxt = lines[k + 1]
+            z_link = float(grid[li: nxt + 1, edge].max())
+            link = np.array([[edge, li, z_link], [edge, nxt, z_link]], dtype=np.float64)
+            line_pts = np.vstack([line_pts, link])
+        chunks.append(line_pts)
+    pts = np.vstack(chunks)
+    a, b = (pts[:, 0], pts[:, 1]) if direction == "x" else (pts[:, 1], pts[:, 0])
+    run = _to_work(a, b, pts[:, 2], rows, mm)
+    run = _dedupe(run)
+    return Pass(tool=tool, role="finish", direction=direction, runs=(run,),
+                stepover_mm=step_px * mm)
+
+
+def _rough(tip: np.ndarray, tool: Tool, mm: float, allowance: float, tol: float) -> Pass:
+    """Step-down levels along X; at each level cut only where it removes material."""
+    rows, cols = tip.shape
+    step_px = max(1, int(np.floor(tool.stepover_mm / mm + 1e-9)))
+    lines = _scan_lines(rows, step_px)
+    tl = _along(tip[lines])
+    bottom = float(tl.min())
+    levels: list[float] = []
+    k = 1
+    while True:
+        lv = max(-k * tool.stepdown_mm, bottom)
+        levels.append(lv)
+        if lv <= bottom:
+            break
+        k += 1
+    gap_px = int(np.ceil(tool.diameter_mm / mm))
+    dp_tol = min(tol, allowance / 2.0) if allowance > 0 else tol / 2.0
+    runs: list[np.ndarray] = []
+    prev_level = 0.0
+    for lv in levels:
+        zl = np.maximum(tl, np.float32(lv))
+        cut = tl < np.float32(prev_level) - 1e-6
+        cut = _close_gaps(cut, gap_px)
+        pad = np.zeros((cut.shape[0], 1), dtype=bool)
+        edges = np.diff(np.hstack([pad, cut, pad]).astype(np.int8), axis=1)
+        force = np.zeros_like(cut)
+        r0, c0 = np.nonzero(edges == 1)
+        r1, c1 = np.nonzero(edges == -1)      # run is [c0, c1)
+        force[r0, c0] = True
+        force[r1, c1 - 1] = True
+        keep = simplify(zl, dp_tol, force)
+        order = np.lexsort((c0, r0))
+        r0, c0, c1 = r0[order], c0[order], c1[np.lexsort((c1, r1))]
+        for r, a, b in zip(r0, c0, c1):
+            cs = np.flatnonzero(keep[r, a:b]) + a
+            if r % 2:
+                cs = cs[::-1]
+            pts = _to_work(cs.astype(np.float64), np.full(len(cs), lines[r], dtype=np.float64),
+                           zl[r, cs].astype(np.float64), rows, mm)
+            runs.append(pts)
+        prev_level = lv
+    # zigzag order within a level: rows ascending already; reverse runs on odd rows
+    return Pass(tool=tool, role="rough", direction="x", runs=tuple(runs),
+                stepover_mm=step_px * mm, levels_mm=tuple(round(v, 3) for v in levels))
+
+
+def _along(lines: np.ndarray) -> np.ndarray:
+    """Each sample raised to the highest of itself and its neighbours along the line.
+
+    The compensation is exact at pixels; a straight move between two pixels whose tip heights
+    differ a lot (down a cliff) would cut the corner between them. Raising both ends of every
+    pixel-to-pixel move to the higher of the two keeps the whole move above both.
+    """
+    import cv2
+
+    return cv2.dilate(np.ascontiguousarray(lines, dtype=np.float32), np.ones((1, 3), np.uint8),
+                      borderType=cv2.BORDER_REPLICATE)
+
+
+def _close_gaps(mask: np.ndarray, gap: int) -> np.ndarray:
+    """Join runs of True separated by fewer than `gap` False samples (stay down, no retract)."""
+    if gap <= 0 or not mask.any():
+        return mask
+    import cv2
+
+    k = np.ones((1, 2 * (gap // 2) + 1), np.uint8)
+    closed = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_CLOSE, k,
+                              borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+    return closed | mask
+
+
+def _dedupe(pts: np.ndarray) -> np.ndarray:
+    if len(pts) < 2:
+        return pts
+    same = np.all(pts[1:] == pts[:-1], axis=1)
+    return pts[np.concatenate([[True], ~same])]

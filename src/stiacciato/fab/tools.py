@@ -1,0 +1,98 @@
+"""Tool shapes and tool compensation: where the tool tip may go without cutting the target.
+
+A tool of radius R is described by its profile p(r), the height of its cutting surface above its
+tip at distance r from the axis (flat: 0, ball: R - sqrt(R^2 - r^2), V: r / tan(angle / 2)).
+With its tip at height t over (x, y) the tool touches the surface s where
+t + p(|d|) = s(x + d), so the lowest safe tip is
+
+    t(x) = max over |d| <= R of  s(x + d) - p(|d|)           (grey dilation with -p)
+
+and the surface the tool leaves when swept over tip heights t is the dual grey erosion
+
+    m(q) = min over |d| <= R of  t(q - d) + p(|d|).
+
+Both are computed exactly on the pixel grid, vectorised: the footprint is split into rings of
+offsets at the same distance (so p is one constant per ring) and each ring is a flat
+`cv2.dilate`/`cv2.erode` with that ring as kernel, which OpenCV runs in SIMD. A 3 mm ball at
+0.1 mm per pixel has 709 offsets but only 87 rings. The image border replicates the edge
+(conservative: the tool never dips past the relief's edge height).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..errors import StiacciatoError
+from ..profiles import Tool
+
+BIG = np.float32(1e9)  # "no tool here" in a tip field; finite so OpenCV arithmetic stays exact
+
+
+def profile_mm(tool: Tool, r_mm: np.ndarray) -> np.ndarray:
+    """Height of the tool's cutting surface above its tip at radius r (inside the footprint)."""
+    radius = tool.diameter_mm / 2.0
+    r = np.asarray(r_mm, dtype=np.float64)
+    if tool.shape == "flat":
+        return np.zeros_like(r)
+    if tool.shape == "ball":
+        return radius - np.sqrt(np.maximum(radius * radius - r * r, 0.0))
+    if tool.shape == "v":
+        return r / math.tan(math.radians(tool.angle_deg) / 2.0)
+    raise StiacciatoError(f"tool '{tool.name}': unknown shape '{tool.shape}'")
+
+
+@dataclass(frozen=True)
+class Rings:
+    """The tool footprint on the grid, grouped by distance: kernels[k] at height heights[k]."""
+
+    kernels: tuple[np.ndarray, ...]   # uint8 (2w+1, 2w+1) masks, centre anchored
+    heights: tuple[float, ...]        # p(r) of each ring, mm
+    half_px: int                      # w: footprint half-width in pixels
+
+
+def rings(tool: Tool, mm_per_px: float) -> Rings:
+    """Split the tool's footprint into rings of equal distance (exact: one p value per ring)."""
+    radius_px = tool.diameter_mm / 2.0 / mm_per_px
+    w = int(math.floor(radius_px + 1e-9))
+    yy, xx = np.mgrid[-w: w + 1, -w: w + 1]
+    r2 = yy * yy + xx * xx
+    inside = r2 <= radius_px * radius_px + 1e-9
+    if tool.shape == "flat":  # one flat disk: p = 0 everywhere
+        return Rings((inside.astype(np.uint8),), (0.0,), w)
+    kernels, heights = [], []
+    for v in np.unique(r2[inside]):
+        kernels.append((r2 == v).astype(np.uint8))
+        heights.append(float(profile_mm(tool, np.sqrt(v) * mm_per_px)))
+    return Rings(tuple(kernels), tuple(heights), w)
+
+
+def compensate(surface: np.ndarray, tool: Tool, mm_per_px: float) -> np.ndarray:
+    """Lowest tip height at every grid point that keeps the tool out of `surface` (grey dilation)."""
+    s = np.ascontiguousarray(surface, dtype=np.float32)
+    rg = rings(tool, mm_per_px)
+    out: np.ndarray | None = None
+    for kernel, h in zip(rg.kernels, rg.heights):
+        d = cv2.dilate(s, kernel, borderType=cv2.BORDER_REPLICATE)
+        if h:
+            d -= np.float32(h)
+        out = d if out is None else np.maximum(out, d, out=out)
+    assert out is not None
+    return out
+
+
+def sweep(tips: np.ndarray, tool: Tool, mm_per_px: float) -> np.ndarray:
+    """Surface the tool leaves when its tip visits `tips` (BIG where it never goes): grey erosion."""
+    t = np.ascontiguousarray(tips, dtype=np.float32)
+    rg = rings(tool, mm_per_px)
+    out: np.ndarray | None = None
+    for kernel, h in zip(rg.kernels, rg.heights):
+        e = cv2.erode(t, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=float(BIG))
+        if h:
+            e += np.float32(h)
+        out = e if out is None else np.minimum(out, e, out=out)
+    assert out is not None
+    return out
