@@ -43,6 +43,7 @@ class Fdm:
     layer_height_mm: float
     slicer_config: Path | None  # PrusaSlicer .ini kept beside the profile
     bed_origin_mm: tuple[float, float] = (0.0, 0.0)
+    slicer_path: str | None = None  # PrusaSlicer executable (else $STIACCIATO_PRUSA_SLICER, PATH)
 
 
 @dataclass(frozen=True)
@@ -85,7 +86,7 @@ class Profile:
 
 _TOP_KEYS = {"name", "kind", "description", "work_area_mm", "min_relief_mm", "max_span_mm",
              "fdm", "cnc", "serial"}
-_FDM_KEYS = {"nozzle_mm", "layer_height_mm", "slicer_config", "bed_origin_mm"}
+_FDM_KEYS = {"nozzle_mm", "layer_height_mm", "slicer_config", "bed_origin_mm", "slicer_path"}
 _CNC_KEYS = {"safe_z_mm", "stock_thickness_mm", "tools", "tolerance_mm"}
 _TOOL_KEYS = {"name", "shape", "diameter_mm", "angle_deg", "flute_length_mm", "stepdown_mm",
               "stepover_mm", "feed_mm_min", "plunge_mm_min", "spindle_rpm", "role"}
@@ -148,7 +149,10 @@ def parse(data: dict[str, Any], path: Path) -> Profile:
         if cfg_path is not None and not cfg_path.is_file():
             raise fail(f"fdm.slicer_config '{cfg}' not found beside the profile")
         origin = tuple(float(v) for v in t.get("bed_origin_mm", (0.0, 0.0)))
-        fdm = Fdm(float(nozzle), float(layer), cfg_path, origin)  # type: ignore[arg-type]
+        exe = t.get("slicer_path")
+        if exe is not None and not isinstance(exe, str):
+            raise fail("fdm.slicer_path must be a string (the PrusaSlicer executable)")
+        fdm = Fdm(float(nozzle), float(layer), cfg_path, origin, exe)  # type: ignore[arg-type]
     if "cnc" in data:
         t = data["cnc"]
         _strict(t, _CNC_KEYS, "cnc.", fail)
