@@ -1,9 +1,18 @@
-"""The stages in order: job -> heightmap -> relief -> solid -> gcode (-> send).
+"""The stages in order: heightmap -> relief -> solid -> gcode, built incrementally.
 
-Each stage is a function `(ctx, previous result) -> (result, report section)` that writes its
-files into `ctx.stage_dir`. Outputs are staged in a hidden folder inside the output folder and
-published (renamed into place, report.json last) only when every requested stage succeeded, so a
-failed or killed build leaves the earlier outputs as they were.
+A stage is a module with three functions:
+
+- `run(ctx, previous) -> (result, report section)`: does the work, writing its files into
+  `ctx.stage_dir`;
+- `load(ctx) -> result`: the result a previous build published in `ctx.out_dir`;
+- `fingerprint(ctx) -> dict`: what it reads besides the previous stage's result (job tables,
+  profile values, options, files).
+
+A stage whose fingerprint (its inputs, its predecessor's fingerprint and the package version)
+matches the last published build, and whose files are all there, is skipped. Outputs are
+staged in a hidden folder inside the output folder and published (renamed into place,
+report.json last) only when every requested stage succeeded, so a failed or killed build leaves
+the earlier outputs as they were.
 """
 
 from __future__ import annotations
@@ -16,46 +25,65 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 from . import __version__
 from . import profiles as profiles_mod
 from .errors import StiacciatoError
 from .files import write_json
-from .job.model import Job
+from .fingerprint import digest
+from .job import config as config_mod
+from .job.model import Job, JobConfig
 
 Progress = Callable[[str, float | None], None]  # (message, fraction done or None)
+DEFAULT_UNTIL = "solid"
+
+
+def _quiet(message: str, fraction: float | None = None) -> None:
+    return None
 
 
 @dataclass
 class StageContext:
-    """What every stage may read: the job, the output folders, the profile and options."""
+    """What every stage may read: the job, the output folders, the profile and options.
 
-    job: Job
+    The painting and segmentation are loaded only when a stage asks for `job`, so a build
+    whose early stages are up to date never decodes the painting.
+    """
+
+    root: Path
+    config: JobConfig
     out_dir: Path                 # where outputs end up
     stage_dir: Path               # where this build writes them first
     profile_name: str | None = None
     options: dict[str, Any] = field(default_factory=dict)
-    progress: Progress = lambda message, fraction=None: None
+    progress: Progress = _quiet
     _profile: profiles_mod.Profile | None = None
+    _job: Job | None = None
+
+    @property
+    def job(self) -> Job:
+        if self._job is None:
+            from .job import load
+
+            self._job = load(self.root)
+        return self._job
 
     @property
     def profile(self) -> profiles_mod.Profile:
         """The machine profile: --profile, else the job's `profile`, else the default."""
         if self._profile is None:
-            name = self.profile_name or self.job.config.profile or profiles_mod.DEFAULT_PROFILE
-            self._profile = profiles_mod.load(name, base=self.job.root)
+            name = self.profile_name or self.config.profile or profiles_mod.DEFAULT_PROFILE
+            self._profile = profiles_mod.load(name, base=self.root)
         return self._profile
 
 
-Stage = Callable[[StageContext, Any], tuple[Any, dict[str, Any]]]
-
-
-def _stages() -> list[tuple[str, Stage]]:
-    from .scene import stage as scene_stage
+def _stages() -> list[tuple[str, ModuleType]]:
+    from .scene import stage as heightmap_stage
 
     return [
-        ("heightmap", scene_stage.run),
+        ("heightmap", heightmap_stage),
     ]
 
 
@@ -67,7 +95,9 @@ def stage_names() -> list[str]:
 class BuildResult:
     out_dir: Path
     report: dict[str, Any]
-    results: dict[str, Any]       # stage name -> that stage's result object
+    ran: tuple[str, ...]          # stages built this time
+    skipped: tuple[str, ...]      # stages up to date
+    results: dict[str, Any]       # stage name -> result object (for stages built or loaded)
 
 
 def build(
@@ -78,73 +108,147 @@ def build(
     profile: str | None = None,
     options: dict[str, Any] | None = None,
     progress: Progress | None = None,
+    force: bool = False,
 ) -> BuildResult:
-    """Build a job up to and including stage `until` (default: the last stage)."""
-    from .job import load as load_job
-
+    """Build a job up to and including stage `until` (default: the solid)."""
     stages = _stages()
     names = [n for n, _ in stages]
-    until = until or names[-1]
+    until = until or (DEFAULT_UNTIL if DEFAULT_UNTIL in names else names[-1])
     if until not in names:
         raise StiacciatoError(f"unknown stage '{until}' (stages: {', '.join(names)})")
     t0 = time.perf_counter()
-    job = load_job(job_dir)
-    timings: dict[str, float] = {"load": time.perf_counter() - t0}
-    out_dir = Path(out) if out is not None else job.root / "out"
+    root = Path(job_dir)
+    if root.is_file() and root.name == "job.toml":
+        root = root.parent
+    if not root.is_dir():
+        raise StiacciatoError("job folder not found", file=root)
+    root = root.resolve()
+    cfg = config_mod.read(root / "job.toml")
+    out_dir = Path(out).resolve() if out is not None else root / "out"
     out_dir.mkdir(parents=True, exist_ok=True)
     _clean_stale_staging(out_dir)
-    stage_dir = Path(tempfile.mkdtemp(prefix=".build-", dir=out_dir))
-    ctx = StageContext(job=job, out_dir=out_dir, stage_dir=stage_dir, profile_name=profile,
-                       options=dict(options or {}),
-                       progress=progress or (lambda message, fraction=None: None))
-    report: dict[str, Any] = {
-        "stiacciato": __version__,
-        "job": str(job.root),
-        "title": job.config.title,
-        "artist": job.config.artist,
-    }
+    old = {} if force else read_report(out_dir)
+    stage_dir = Path(tempfile.mkdtemp(prefix=f".build-{os.getpid()}-", dir=out_dir))
+    ctx = StageContext(root=root, config=cfg, out_dir=out_dir, stage_dir=stage_dir,
+                       profile_name=profile, options=dict(options or {}),
+                       progress=progress or _quiet)
+    wanted = stages[: names.index(until) + 1]
+    report: dict[str, Any] = {"stiacciato": __version__, "job": str(root), "title": cfg.title,
+                              "artist": cfg.artist}
+    fingerprints: dict[str, str] = {}
+    outputs: dict[str, list[str]] = {}
+    keys: dict[str, list[str]] = {}
+    timings: dict[str, float] = {}
+    ran: list[str] = []
+    skipped: list[str] = []
     results: dict[str, Any] = {}
     try:
-        previous: Any = job
-        for name, run in stages:
+        previous_fp = __version__
+        previous: tuple[str, ModuleType] | None = None
+        for name, module in wanted:
+            fp = digest({"stage": name, "after": previous_fp, "inputs": module.fingerprint(ctx)})
+            fingerprints[name] = fp
+            previous_fp = fp
+            if not ran and _up_to_date(old, name, fp, out_dir):
+                skipped.append(name)
+                outputs[name] = old["outputs"][name]
+                keys[name] = old.get("stage_keys", {}).get(name, [])
+                report.update({k: old[k] for k in keys[name] if k in old})
+                timings[name] = old.get("timings_s", {}).get(name, 0.0)
+                previous = (name, module)
+                continue
             ts = time.perf_counter()
-            ctx.progress(f"{name}", None)
-            previous, section = run(ctx, previous)
-            results[name] = previous
+            ctx.progress(name, None)
+            if previous is None:
+                prev_result: Any = None
+            elif previous[0] in results:
+                prev_result = results[previous[0]]
+            else:
+                prev_result = results[previous[0]] = previous[1].load(ctx)
+            before = _files(stage_dir)
+            result, section = module.run(ctx, prev_result)
+            results[name] = result
+            outputs[name] = sorted(_files(stage_dir) - before)
+            keys[name] = sorted(section)
             report.update(section)
-            timings[name] = time.perf_counter() - ts
-            if name == until:
-                break
-        report["stages"] = [n for n in names[: names.index(until) + 1]]
-        report["timings_s"] = {k: round(v, 4) for k, v in timings.items()}
-        report["timings_s"]["total"] = round(time.perf_counter() - t0, 4)
+            timings[name] = round(time.perf_counter() - ts, 4)
+            ran.append(name)
+            previous = (name, module)
+        # stages after `until` stay published only while everything before them was skipped
+        for name, _ in stages[len(wanted):]:
+            if not ran and name in old.get("fingerprints", {}):
+                fingerprints[name] = old["fingerprints"][name]
+                outputs[name] = old["outputs"][name]
+                keys[name] = old.get("stage_keys", {}).get(name, [])
+                report.update({k: old[k] for k in keys[name] if k in old})
+        stale = ({f for fs in old.get("outputs", {}).values() for f in fs}
+                 - {f for fs in outputs.values() for f in fs})
+        report["stages"] = [n for n, _ in wanted]
+        report["ran"] = ran
+        report["skipped"] = skipped
+        report["fingerprints"] = fingerprints
+        report["outputs"] = outputs
+        report["stage_keys"] = keys
+        report["timings_s"] = {**timings, "total": round(time.perf_counter() - t0, 4)}
         write_json(stage_dir / "report.json", report)
-        _publish(stage_dir, out_dir)
+        _publish(stage_dir, out_dir, stale)
     finally:
         shutil.rmtree(stage_dir, ignore_errors=True)
-    return BuildResult(out_dir=out_dir, report=report, results=results)
+    return BuildResult(out_dir=out_dir, report=report, ran=tuple(ran), skipped=tuple(skipped),
+                       results=results)
 
 
-def _publish(stage_dir: Path, out_dir: Path) -> None:
-    """Rename every staged file into the output folder; report.json goes last."""
-    files = sorted(p for p in stage_dir.rglob("*") if p.is_file() and p.name != "report.json")
-    files.append(stage_dir / "report.json")
-    for src in files:
-        dest = out_dir / src.relative_to(stage_dir)
+def _up_to_date(old: dict[str, Any], name: str, fp: str, out_dir: Path) -> bool:
+    if old.get("fingerprints", {}).get(name) != fp:
+        return False
+    files = old.get("outputs", {}).get(name)
+    return files is not None and all((out_dir / f).is_file() for f in files)
+
+
+def _files(folder: Path) -> set[str]:
+    return {str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file()}
+
+
+def _publish(stage_dir: Path, out_dir: Path, stale: set[str]) -> None:
+    """Rename every staged file into the output folder, report.json last; drop stale files."""
+    staged = sorted(_files(stage_dir) - {"report.json"})
+    for rel in staged:
+        dest = out_dir / rel
         dest.parent.mkdir(parents=True, exist_ok=True)
-        os.replace(src, dest)
+        os.replace(stage_dir / rel, dest)
+    os.replace(stage_dir / "report.json", out_dir / "report.json")
+    for rel in stale - set(staged):
+        (out_dir / rel).unlink(missing_ok=True)
 
 
 def _clean_stale_staging(out_dir: Path) -> None:
-    """Remove staging folders a killed build left behind (older than a day or not ours)."""
+    """Remove staging folders that killed builds left behind (their process is gone)."""
     for p in out_dir.glob(".build-*"):
-        if p.is_dir() and time.time() - p.stat().st_mtime > 24 * 3600:
-            shutil.rmtree(p, ignore_errors=True)
+        try:
+            pid = int(p.name.split("-")[1])
+        except (IndexError, ValueError):
+            pid = -1
+        if pid > 0 and _alive(pid):
+            continue
+        shutil.rmtree(p, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def read_report(out_dir: str | Path) -> dict[str, Any]:
     path = Path(out_dir) / "report.json"
     try:
-        return json.loads(path.read_text())
+        data = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return {}
+    return data if isinstance(data, dict) else {}

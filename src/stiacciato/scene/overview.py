@@ -71,7 +71,8 @@ def draw(image: np.ndarray, hm: Heightmap, extra: list[tuple[str, np.ndarray]] |
         y, x = np.unravel_index(int(np.argmax(dist)), dist.shape)
         text = f"{p.label} ({_short(p)})"
         (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, font, thick)
-        org = (int(x + c0 - tw / 2), int(y + r0 + th / 2))
+        org = (int(min(max(2, x + c0 - tw / 2), canvas.shape[1] - tw - 2)),
+               int(min(max(th + 2, y + r0 + th / 2), canvas.shape[0] - 4)))
         cv2.putText(canvas, text, org, cv2.FONT_HERSHEY_SIMPLEX, font, (0, 0, 0), thick + 2,
                     cv2.LINE_AA)
         cv2.putText(canvas, text, org, cv2.FONT_HERSHEY_SIMPLEX, font, (255, 255, 255), thick,

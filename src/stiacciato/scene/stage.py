@@ -7,10 +7,11 @@ from typing import Any
 import numpy as np
 
 from ..errors import StiacciatoError
-from ..files import write_image, write_npy, write_png16
+from ..files import read_image, write_image, write_npy, write_png16
 from ..job.model import Job, Point
 from . import heightmap, overview, vanishing
-from .model import Heightmap
+from ..fingerprint import file_digest
+from .model import Heightmap, Plane
 
 
 def resolve_vanishing_point(job: Job) -> tuple[Point, dict[str, Any], np.ndarray | None]:
@@ -56,7 +57,18 @@ def compute(job: Job) -> tuple[Heightmap, dict[str, Any], np.ndarray | None]:
     return hm, vp_section, vp_picture
 
 
-def run(ctx, job: Job) -> tuple[Heightmap, dict[str, Any]]:
+def fingerprint(ctx) -> dict[str, Any]:
+    """The painting, the segmentation and every job.toml key but the later stages' tables."""
+    cfg = ctx.config
+    seg = cfg.labelme or cfg.labels
+    return {"image": file_digest(cfg.image), "segmentation": file_digest(seg) if seg else None,
+            "title": cfg.title, "artist": cfg.artist, "lines": cfg.lines,
+            "vanishing_point": cfg.vanishing_point, "auto": cfg.auto_vanishing,
+            "regions": cfg.regions}
+
+
+def run(ctx, previous: None = None) -> tuple[Heightmap, dict[str, Any]]:
+    job = ctx.job
     hm, vp_section, vp_picture = compute(job)
     out = ctx.stage_dir
     write_png16(out / "heightmap.png", hm.g)
@@ -74,3 +86,31 @@ def run(ctx, job: Job) -> tuple[Heightmap, dict[str, Any]]:
     report["names"] = list(hm.names)
     return hm, report
 
+
+
+def load(ctx) -> Heightmap:
+    """The heightmap a previous build published: arrays from files, planes from the report."""
+    from ..pipeline import read_report
+
+    out = ctx.out_dir
+    rep = read_report(out)
+    try:
+        g = np.load(out / "heightmap.npy")
+        labels = read_image(out / "labels.png").astype(np.int32)
+        names = rep["names"]
+        planes = tuple(
+            Plane(label=n, index=i + 1, type=r["type"], classified=r["classified"],
+                  master=r["master"], contact=_tuple(r["contact"]), reference=_tuple(r["reference"]),
+                  g_ref=r["g_ref"], depth=r["depth"], pixels=r["pixels"], main=r.get("main", False))
+            for i, n in enumerate(names) for r in [rep["regions"][n]])
+        vp = tuple(rep["vanishing_point"])
+    except (OSError, KeyError, ValueError) as err:
+        raise StiacciatoError(f"the published heightmap is incomplete ({err}): build with --force",
+                              file=out) from None
+    report = {k: rep[k] for k in ("vanishing_point", "regions", "background_pixels", "image_size")
+              if k in rep}
+    return Heightmap(g=g, labels=labels, planes=planes, vanishing_point=vp, report=report)
+
+
+def _tuple(v):
+    return None if v is None else (float(v[0]), float(v[1]))

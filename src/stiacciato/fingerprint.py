@@ -1,0 +1,49 @@
+"""Fingerprints of a stage's inputs: what decides whether an incremental build may skip it."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, is_dataclass
+from pathlib import Path
+from typing import Any
+
+_CHUNK = 1 << 20
+_file_cache: dict[tuple[str, int, int], str] = {}
+
+
+def file_digest(path: str | Path) -> str:
+    """sha256 of a file's bytes (cached per path, size and mtime within a process)."""
+    p = Path(path)
+    try:
+        st = p.stat()
+    except OSError:
+        return "missing"
+    key = (str(p.resolve()), st.st_size, st.st_mtime_ns)
+    if key not in _file_cache:
+        h = hashlib.sha256()
+        with open(p, "rb") as fh:
+            while chunk := fh.read(_CHUNK):
+                h.update(chunk)
+        _file_cache[key] = h.hexdigest()
+    return _file_cache[key]
+
+
+def plain(obj: Any) -> Any:
+    """A JSON-able, order-stable form of dataclasses, paths, tuples and dicts."""
+    if is_dataclass(obj) and not isinstance(obj, type):
+        return plain(asdict(obj))
+    if isinstance(obj, dict):
+        return {str(k): plain(v) for k, v in sorted(obj.items(), key=lambda kv: str(kv[0]))}
+    if isinstance(obj, (list, tuple)):
+        return [plain(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, float) or isinstance(obj, (int, str, bool)) or obj is None:
+        return obj
+    return repr(obj)
+
+
+def digest(obj: Any) -> str:
+    text = json.dumps(plain(obj), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
