@@ -1,0 +1,11 @@
+"""Sending G-code to machines: GRBL character counting, Marlin line numbers, a durable journal.
+
+Independent of the relief stages: any G-code file goes. `send_file` is the one entry point.
+"""
+
+from __future__ import annotations
+
+from .common import Cancel, Progress, SendResult, SendStopped
+from .session import send_file
+
+__all__ = ["Cancel", "Progress", "SendResult", "SendStopped", "send_file"]

@@ -1,0 +1,104 @@
+"""Types the two streamers share: progress, the result, the stop, the cancel hook."""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from ..errors import StiacciatoError
+
+
+@dataclass
+class Progress:
+    """A snapshot for a progress display; `line` is the last file line acknowledged."""
+
+    protocol: str
+    state: str = "Connecting"
+    line: int = 0
+    sent: int = 0                    # lines written
+    acked: int = 0                   # lines acknowledged
+    total: int = 0                   # lines to send in this run
+    complete: int = 0                # last file line known executed
+    position: tuple[float, ...] | None = None
+    temperatures: dict[str, tuple[float, float]] = field(default_factory=dict)
+    elapsed_s: float = 0.0
+    eta_s: float | None = None
+    message: str | None = None
+
+
+ProgressFn = Callable[[Progress], None]
+
+
+@dataclass
+class SendResult:
+    path: Path
+    port: str
+    protocol: str
+    completed: bool
+    lines_total: int                 # commands in the file
+    lines_sent: int                  # commands written this run
+    lines_acked: int
+    last_acked_line: int             # file line numbers
+    last_complete_line: int
+    elapsed_s: float
+    bytes_sent: int
+    journal: Path | None
+    resumed_from: int | None = None
+    checked: bool = False            # a $C check pass ran first and found nothing
+    warnings: list[str] = field(default_factory=list)
+    messages: list[str] = field(default_factory=list)   # [MSG:…], echo: lines, for the log
+    stop_reason: str | None = None
+
+    @property
+    def lines_per_s(self) -> float:
+        return self.lines_acked / self.elapsed_s if self.elapsed_s > 0 else 0.0
+
+
+class SendStopped(StiacciatoError):
+    """The job stopped before the end (device error, alarm, reset, lost link, cancel).
+
+    `result` says where it stood; the journal on disk says the same durably.
+    """
+
+    def __init__(self, message: str, result: SendResult, *, file: str | Path | None = None,
+                 line: int | None = None, cancelled: bool = False) -> None:
+        super().__init__(message, file=file, line=line)
+        self.result = result
+        self.cancelled = cancelled
+
+
+class Cancel:
+    """The cancel hook: `cancel()` from any thread (or a signal handler) stops the job safely."""
+
+    def __init__(self) -> None:
+        self._ev = threading.Event()
+        self.reason = "cancelled"
+
+    def cancel(self, reason: str = "cancelled") -> None:
+        self.reason = reason
+        self._ev.set()
+
+    @property
+    def requested(self) -> bool:
+        return self._ev.is_set()
+
+
+class Eta:
+    """Lines-per-second over the last ~30 s, for a steadier ETA than the whole-run average."""
+
+    def __init__(self) -> None:
+        self.samples: list[tuple[float, int]] = []
+
+    def update(self, acked: int, total: int) -> float | None:
+        now = time.monotonic()
+        self.samples.append((now, acked))
+        while len(self.samples) > 2 and now - self.samples[0][0] > 30.0:
+            self.samples.pop(0)
+        t0, a0 = self.samples[0]
+        if now - t0 < 0.5 or acked <= a0:
+            return None
+        rate = (acked - a0) / (now - t0)
+        return (total - acked) / rate

@@ -1,0 +1,471 @@
+"""A GRBL 1.1 emulator: the parts of the firmware a sender can get wrong.
+
+Modelled after GRBL 1.1's protocol loop: a 128-byte serial receive ring that *drops* bytes when
+full (as the AVR's ISR does), an 80-character line buffer, a 15-block planner that blocks the
+parser (and so the `ok`) while full, motion timed from feed rates, real-time commands picked off
+the stream (`?` `!` `~` 0x18), `$` system commands, check mode, alarms, and the error codes a
+real controller answers for unsupported words.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+from collections import deque
+from dataclasses import dataclass
+
+from .base import Emulator, Faults
+
+VERSION = "1.1h"
+BANNER = f"Grbl {VERSION} ['$' for help]"
+
+_G_OK = {0, 1, 2, 3, 4, 10, 17, 18, 19, 20, 21, 28, 28.1, 30, 30.1, 38.2, 38.3, 38.4, 38.5, 40,
+         43.1, 49, 53, 54, 55, 56, 57, 58, 59, 61, 80, 90, 91, 91.1, 92, 92.1, 93, 94}
+_M_OK = {0, 1, 2, 3, 4, 5, 7, 8, 9, 30}
+_LETTERS = set("FGIJKLMNPRSTXYZ")
+_GROUP = {**{g: "motion" for g in (0, 1, 2, 3, 38.2, 38.3, 38.4, 38.5, 80)},
+          **{g: "plane" for g in (17, 18, 19)}, **{g: "distance" for g in (90, 91)},
+          **{g: "units" for g in (20, 21)}, **{g: "wcs" for g in (54, 55, 56, 57, 58, 59)},
+          **{g: "feedmode" for g in (93, 94)},
+          **{g: "nonmodal" for g in (4, 10, 28, 28.1, 30, 30.1, 53, 92, 92.1)}}
+_NUM = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)")
+
+
+@dataclass
+class Block:
+    line: str
+    duration: float
+    target: tuple[float, float, float]
+    motion: bool
+    spindle: str | None = None
+
+
+class GrblEmulator(Emulator):
+    """GRBL 1.1 on a pty. `speed` divides every motion time (1 = real time)."""
+
+    eol = b"\r\n"
+    name = "grbl-emulator"
+
+    def __init__(self, *, rx_buffer: int = 128, planner_blocks: int = 15, speed: float = 1.0,
+                 rapid_mm_min: float = 3000.0, parse_time_s: float = 0.0, baud: int | None = None,
+                 latency_s: float = 0.0, faults: Faults | None = None,
+                 reset_on_open: bool = True, report_buffer: bool = True) -> None:
+        super().__init__(baud=baud, latency_s=latency_s, faults=faults, reset_on_open=reset_on_open)
+        self.rx_size = rx_buffer
+        self.planner_size = planner_blocks
+        self.speed = speed
+        self.rapid = rapid_mm_min
+        self.parse_time = parse_time_s
+        self.report_buffer = report_buffer
+        # what the tests read
+        self.log: list[str] = []          # lines acknowledged with ok, as parsed
+        self.executed: list[str] = []     # lines whose block finished executing, in order
+        self.checked: list[str] = []      # lines parsed in $C check mode
+        self.errors: list[tuple[str, int]] = []
+        self.events: list[str] = []       # realtime commands and state changes, in order
+        self.max_unacked = 0              # most bytes received and not yet acknowledged
+        self.max_ring = 0
+        self.overruns = 0                 # bytes lost because the ring was full
+        self.acks = 0
+        self.spindle = "M5"
+        self.settings: dict[int, float] = {10: 2.0 if report_buffer else 1.0, 110: rapid_mm_min}
+        self._booted = False
+        self._reset_state(initial=True)
+
+    # -- state -----------------------------------------------------------------------------
+    def _reset_state(self, initial: bool = False) -> None:
+        self.ring = bytearray()
+        self.linebuf = bytearray()
+        self.line_raw = 0            # bytes pulled from the ring for the line being parsed
+        self.line_done = False
+        self.comment = False
+        self.overflow = False
+        self.planner: deque[Block] = deque()
+        self.current_end: float | None = None
+        self.hold_remaining: float | None = None
+        self.state = "Idle"
+        self.check = False
+        self.pending_status = 0
+        self.parse_ready_at = 0.0
+        if initial:
+            self.pos = [0.0, 0.0, 0.0]
+        self.units = 21
+        self.distance = 90
+        self.motion = 0
+        self.feed = 0.0
+        self.wcs = 54
+        self.spindle = "M5"
+        self.spindle_speed = 0.0
+
+    def power_on(self) -> None:
+        self._booted = True
+        self._reset_state()
+        self.events.append("boot")
+        self.emit_raw(b"\r\n")
+        self.emit(BANNER)
+
+    def is_realtime(self, b: int) -> bool:
+        return b in (0x3F, 0x21, 0x7E, 0x18) or b >= 0x80
+
+    @property
+    def unacked(self) -> int:
+        return len(self.ring) + self.line_raw
+
+    # -- bytes in --------------------------------------------------------------------------
+    def on_byte(self, b: int) -> None:
+        if b == 0x3F:      # ?
+            self.pending_status += 1
+            return
+        if b == 0x21:      # ! feed hold
+            self.events.append("hold")
+            if self.state in ("Run", "Idle") and (self.planner or self.current_end is not None):
+                now = time.monotonic()
+                self.hold_remaining = max(0.0, (self.current_end or now) - now)
+                self.current_end = None
+                self.state = "Hold"
+            return
+        if b == 0x7E:      # ~ cycle start
+            self.events.append("resume")
+            if self.state == "Hold":
+                self.state = "Run"
+                self.current_end = time.monotonic() + (self.hold_remaining or 0.0)
+                self.hold_remaining = None
+            return
+        if b == 0x18:      # ctrl-X soft reset
+            self.events.append("reset")
+            self._soft_reset()
+            return
+        if b >= 0x80:      # overrides and other extended realtime commands: accepted, ignored
+            return
+        if len(self.ring) >= self.rx_size:
+            self.overruns += 1       # the ISR has nowhere to put it: lost
+            return
+        self.ring.append(b)
+        self.max_ring = max(self.max_ring, len(self.ring))
+        self.max_unacked = max(self.max_unacked, self.unacked)
+
+    def _soft_reset(self) -> None:
+        # Reset while blocks execute loses position (ALARM:3); after a completed hold it doesn't.
+        moving = self.state == "Run"
+        alarm = self.state == "Alarm"
+        self._reset_state()
+        self.events.append("spindle-off")
+        if moving:
+            self.emit("ALARM:3")
+        self.emit_raw(b"\r\n")
+        self.emit(BANNER)
+        if moving or alarm:
+            self.state = "Alarm"
+            self.emit("[MSG:'$H'|'$X' to unlock]")
+
+    # -- the protocol loop -----------------------------------------------------------------
+    def tick(self, now: float) -> float | None:
+        wake: list[float] = []
+        self._execute(now, wake)
+        while self.pending_status:
+            self.pending_status -= 1
+            self.emit(self._status())
+        # pull characters from the ring into the line buffer while the parser is free
+        guard = 0
+        while guard < 64:
+            guard += 1
+            if not self.line_done:
+                self._pull()
+            if not self.line_done:
+                break
+            if now < self.parse_ready_at:
+                wake.append(self.parse_ready_at)
+                break
+            if not self._process_line(now):
+                break   # blocked: planner full
+            self.parse_ready_at = now + self.parse_time
+        self._execute(now, wake)
+        return min(wake) if wake else None
+
+    def _pull(self) -> None:
+        while self.ring and not self.line_done:
+            c = self.ring.pop(0)
+            self.line_raw += 1
+            ch = chr(c)
+            if ch in "\r\n":
+                self.line_done = True
+                return
+            if self.comment:
+                if ch == ")":
+                    self.comment = False
+                continue
+            if ch == "(":
+                self.comment = True
+                continue
+            if ch == ";":
+                self.comment = True   # to end of line; GRBL 1.1 ignores the rest
+                continue
+            if ch in " \t":
+                continue
+            if len(self.linebuf) >= 80 - 1:
+                self.overflow = True
+                continue
+            self.linebuf.append(ord(ch.upper()) if ch.isalpha() else c)
+
+    def _ack(self, text: str, status: int) -> None:
+        """Answer the line just parsed and free its bytes (they leave the host's count)."""
+        self.line_raw = 0
+        self.line_done = False
+        self.comment = False
+        self.overflow = False
+        self.linebuf = bytearray()
+        self.acks += 1
+        if status == 0:
+            self.emit("ok")
+        else:
+            self.errors.append((text, status))
+            self.emit(f"error:{status}")
+        f = self.faults
+        if f.stray_ok_after is not None and self.acks == f.stray_ok_after:
+            self.emit("ok")
+        if f.alarm_after is not None and self.acks == f.alarm_after:
+            self.planner.clear()
+            self.current_end = None
+            self.state = "Alarm"
+            self.spindle = "M5"
+            self.emit("ALARM:1")
+            self.emit("[MSG:Reset to continue]")
+        if f.reset_after is not None and self.acks == f.reset_after:
+            f.reset_after = None
+            self._reset_state()
+            self.emit_raw(b"\r\n")
+            self.emit(BANNER)
+        if f.vanish_after is not None and self.acks == f.vanish_after:
+            self._flush_tx(time.monotonic() + 1e9)
+            self.vanish()
+
+    def _process_line(self, now: float) -> bool:
+        text = self.linebuf.decode("ascii", errors="replace")
+        if self.overflow:
+            self._ack(text, 11)
+            return True
+        if not text:
+            self._ack(text, 0)     # empty or comment line: ok, for syncing
+            return True
+        if text.startswith("$"):
+            return self._system(text)
+        if self.state == "Alarm":
+            self._ack(text, 9)
+            return True
+        err, block = self._parse(text)
+        if err:
+            self._ack(text, err)
+            return True
+        if self.check:
+            self.checked.append(text)
+            self.log.append(text)
+            self._ack(text, 0)
+            return True
+        if block is not None and block.motion and self._motion_blocks() >= self.planner_size:
+            return False           # planner full: the parser waits, and so does the `ok`
+        if block is not None:
+            self.planner.append(block)
+            if self.state == "Idle":
+                self.state = "Run"
+        self.log.append(text)
+        self._ack(text, 0)
+        return True
+
+    def _motion_blocks(self) -> int:
+        return sum(1 for b in self.planner if b.motion)
+
+    def _system(self, text: str) -> bool:
+        cmd = text[1:]
+        if cmd == "C":
+            if self.state not in ("Idle", "Check", "Alarm") or self.planner:
+                self._ack(text, 8)
+                return True
+            if self.check:
+                self.emit("[MSG:Disabled]")
+                self._ack(text, 0)
+                self._soft_reset_quiet()
+            else:
+                self.check = True
+                self.state = "Check"
+                self.emit("[MSG:Enabled]")
+                self._ack(text, 0)
+            return True
+        if cmd == "X":
+            if self.state == "Alarm":
+                self.state = "Idle"
+            self.emit("[MSG:Caution: Unlocked]")
+            self._ack(text, 0)
+            return True
+        if cmd == "$":
+            for k, v in sorted(self.settings.items()):
+                self.emit(f"${k}={v:g}")
+            self._ack(text, 0)
+            return True
+        if cmd == "G":
+            self.emit(f"[GC:G{self.motion} G{self.wcs} G17 G{self.units} G{self.distance} G94 "
+                      f"{self.spindle} M9 T0 F{self.feed:g} S{self.spindle_speed:g}]")
+            self._ack(text, 0)
+            return True
+        if cmd == "I":
+            self.emit(f"[VER:{VERSION}.20190830:]")
+            self.emit("[OPT:V,15,128]")
+            self._ack(text, 0)
+            return True
+        if cmd == "H":
+            self._ack(text, 5)     # homing not enabled on this emulated machine
+            return True
+        m = re.fullmatch(r"(\d+)=(.*)", cmd)
+        if m:
+            if self.state not in ("Idle", "Alarm"):
+                self._ack(text, 8)
+                return True
+            try:
+                val = float(m.group(2))
+            except ValueError:
+                self._ack(text, 2)
+                return True
+            self.settings[int(m.group(1))] = val
+            # An EEPROM write stops interrupts: anything that arrives meanwhile is lost.
+            self.overruns += len(self.ring)
+            self.ring.clear()
+            self._ack(text, 0)
+            return True
+        if cmd in ("#", "N", "SLP", "RST=$", "RST=#", "RST=*"):
+            self._ack(text, 0)
+            return True
+        self._ack(text, 3)
+        return True
+
+    def _soft_reset_quiet(self) -> None:
+        self._reset_state()
+        self.emit_raw(b"\r\n")
+        self.emit(BANNER)
+
+    # -- the g-code parser (the subset a sender's tests reach) ------------------------------
+    def _parse(self, text: str) -> tuple[int, Block | None]:
+        i, n = 0, len(text)
+        ws: list[tuple[str, float]] = []
+        while i < n:
+            letter = text[i]
+            if not ("A" <= letter <= "Z"):
+                return 1, None
+            m = _NUM.match(text, i + 1)
+            if not m:
+                return 2, None
+            ws.append((letter, float(m.group(0))))
+            i = m.end()
+        groups: set[str] = set()
+        seen: set[str] = set()
+        gs, ms = [], []
+        vals: dict[str, float] = {}
+        for k, v in ws:
+            if k not in _LETTERS:
+                return 20, None
+            if k == "G":
+                g = round(v, 1)
+                g = int(g) if g == int(g) else g
+                if g not in _G_OK:
+                    return 20, None
+                grp = _GROUP.get(g, f"g{g}")
+                if grp in groups:
+                    return 21, None
+                groups.add(grp)
+                gs.append(g)
+            elif k == "M":
+                if v not in _M_OK:
+                    return 20, None
+                grp = "spindle" if v in (3, 4, 5) else "coolant" if v in (7, 8, 9) else "stop"
+                if grp in groups:
+                    return 21, None
+                groups.add(grp)
+                ms.append(int(v))
+            else:
+                if k in seen:
+                    return 25, None
+                seen.add(k)
+                vals[k] = v
+        for g in gs:
+            if g in (20, 21):
+                self.units = g
+            elif g in (90, 91):
+                self.distance = g
+            elif g in (54, 55, 56, 57, 58, 59):
+                self.wcs = g
+            elif g in (0, 1, 2, 3):
+                self.motion = g
+        if "F" in vals:
+            if vals["F"] < 0:
+                return 4, None
+            self.feed = vals["F"] * (25.4 if self.units == 20 else 1.0)
+        if "S" in vals:
+            self.spindle_speed = vals["S"]
+        spindle = None
+        for m_ in ms:
+            if m_ in (3, 4, 5):
+                spindle = f"M{m_}"
+        axes = any(k in vals for k in "XYZ")
+        if 4 in gs:
+            dwell = vals.get("P", 0.0)
+            return 0, Block(text, dwell / self.speed, tuple(self.pos_target()), True, spindle)
+        if axes and not any(g in (10, 28, 30, 92) for g in gs):
+            mode = self.motion
+            if mode in (1, 2, 3) and self.feed <= 0:
+                return 22, None
+            scale = 25.4 if self.units == 20 else 1.0
+            start = self.pos_target()
+            tgt = list(start)
+            for ax, k in enumerate("XYZ"):
+                if k in vals:
+                    v = vals[k] * scale
+                    tgt[ax] = (tgt[ax] + v) if (self.distance == 91 and 53 not in gs) else v
+            dist = math.dist(start, tgt)
+            if mode in (2, 3):
+                r = math.hypot(vals.get("I", 0.0), vals.get("J", 0.0)) * scale or vals.get("R", 0) * scale
+                dist = max(dist, 2 * math.pi * r if dist == 0 else dist * 1.2)
+                if not any(k in vals for k in "IJKR"):
+                    return 35, None
+            rate = self.rapid if mode == 0 else self.feed
+            return 0, Block(text, dist / rate * 60.0 / self.speed, tuple(tgt), True, spindle)
+        return 0, Block(text, 0.0, tuple(self.pos_target()), False, spindle)
+
+    def pos_target(self) -> list[float]:
+        """Where the parser thinks the tool is: the end of the last queued block."""
+        for b in reversed(self.planner):
+            if b.motion:
+                return list(b.target)
+        return list(self.pos)
+
+    # -- motion ----------------------------------------------------------------------------
+    def _execute(self, now: float, wake: list[float]) -> None:
+        if self.state not in ("Run",):
+            return
+        while self.planner:
+            head = self.planner[0]
+            if self.current_end is None:
+                self.current_end = now + head.duration
+            if self.current_end > now:
+                wake.append(self.current_end)
+                return
+            start_next = self.current_end
+            self.planner.popleft()
+            if head.motion:
+                self.pos = list(head.target)
+            if head.spindle:
+                self.spindle = head.spindle
+                self.events.append(f"spindle-{head.spindle}")
+            self.executed.append(head.line)
+            self.current_end = (start_next + self.planner[0].duration) if self.planner else None
+        self.current_end = None
+        self.state = "Idle"
+
+    def _status(self) -> str:
+        state = self.state
+        if state == "Hold":
+            state = "Hold:0"
+        x, y, z = self.pos
+        parts = [state, f"MPos:{x:.3f},{y:.3f},{z:.3f}"]
+        if self.report_buffer:
+            parts.append(f"Bf:{self.planner_size - self._motion_blocks()},{self.rx_size - len(self.ring)}")
+        parts.append(f"FS:{self.feed:g},{self.spindle_speed:g}")
+        return "<" + "|".join(parts) + ">"

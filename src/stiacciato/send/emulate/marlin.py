@@ -1,0 +1,250 @@
+"""A Marlin 2.x emulator: line numbers, checksums, resend requests, busy, temperatures.
+
+It answers as Marlin's GCodeQueue does: a bad checksum or an unexpected line number gets
+`Error:…`, `Resend: <last+1>` and `ok` (the `ok` can be switched off, as some firmwares omit
+it); long commands print `echo:busy: processing` every keep-alive interval; M109/M190 print
+temperature lines while they wait.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+from collections import deque
+from dataclasses import dataclass
+
+from ..gcode import marlin_checksum
+from .base import Emulator, Faults
+
+GREETING = ("start", "echo:Marlin 2.1.2.1 (emulated)", "echo:Last Updated: 2023-07-16",
+            "echo:Free Memory: 5632  PlannerBufferBytes: 1568")
+_LINE = re.compile(r"^N(\d+)\s*(.*?)\s*(?:\*(\d+))?$")
+
+
+@dataclass
+class _Cmd:
+    n: int | None
+    text: str
+
+
+class MarlinEmulator(Emulator):
+    """Marlin on a pty. `speed` divides motion, heating and keep-alive times."""
+
+    eol = b"\n"
+    name = "marlin-emulator"
+
+    def __init__(self, *, speed: float = 1.0, bufsize: int = 4, keepalive_s: float = 2.0,
+                 heat_rate_c_s: float = 2.0, baud: int | None = None, latency_s: float = 0.0,
+                 faults: Faults | None = None, reset_on_open: bool = True,
+                 home_s: float = 3.0) -> None:
+        super().__init__(baud=baud, latency_s=latency_s, faults=faults, reset_on_open=reset_on_open)
+        self.speed = speed
+        self.bufsize = bufsize
+        self.keepalive = keepalive_s / speed
+        self.heat_rate = heat_rate_c_s * speed
+        self.home_time = home_s / speed
+        self.log: list[str] = []                 # accepted commands, in order
+        self.executed: list[str] = []            # commands finished, in order
+        self.executed_n: list[int | None] = []
+        self.resends: list[int] = []             # the line numbers we asked for again
+        self.errors: list[str] = []
+        self.acks = 0
+        self.max_queue = 0
+        self.killed = False
+        self.temp = {"T": 25.0, "B": 25.0}
+        self.target = {"T": 0.0, "B": 0.0}
+        self._buf = bytearray()
+        self._reset_state()
+
+    def _reset_state(self) -> None:
+        self.last_n = 0
+        self.queue: deque[_Cmd] = deque()
+        self.busy_until: float | None = None
+        self.wait_heater: str | None = None
+        self.next_keepalive = 0.0
+        self.next_temp_report = 0.0
+        self.pos = [0.0, 0.0, 0.0]
+        self.feed = 1500.0
+        self.relative = False
+        self._buf = bytearray()
+        self._heat_clock = time.monotonic()
+
+    def power_on(self) -> None:
+        self._reset_state()
+        for line in GREETING:
+            self.emit(line)
+
+    # -- receiving ---------------------------------------------------------------------------
+    def on_byte(self, b: int) -> None:
+        if self.killed:
+            return
+        if b in (0x0A, 0x0D):
+            raw = self._buf.decode("ascii", errors="replace").strip()
+            self._buf = bytearray()
+            if raw:
+                self._receive(raw)
+            return
+        if len(self._buf) < 96:
+            self._buf.append(b)
+
+    def _receive(self, raw: str) -> None:
+        m = _LINE.match(raw)
+        if raw.startswith("N") and m:
+            n = int(m.group(1))
+            body = m.group(2)
+            if m.group(3) is None:
+                return self._reject(f"No Checksum with line number, Last Line: {self.last_n}")
+            star = raw.rindex("*")
+            if marlin_checksum(raw[:star].encode("ascii", errors="replace")) != int(m.group(3)):
+                return self._reject(f"checksum mismatch, Last Line: {self.last_n}")
+            if re.match(r"M110\b", body):
+                nm = re.search(r"N(\d+)", body[4:])
+                self.last_n = int(nm.group(1)) if nm else n
+                self._enqueue(_Cmd(n, body))
+                return
+            if n != self.last_n + 1:
+                return self._reject(f"Line Number is not Last Line Number+1, Last Line: {self.last_n}")
+            self.last_n = n
+            self._enqueue(_Cmd(n, body))
+            return
+        if raw.startswith("N"):
+            return self._reject(f"No Checksum with line number, Last Line: {self.last_n}")
+        if re.match(r"M110\b", raw):
+            nm = re.search(r"N(\d+)", raw)
+            self.last_n = int(nm.group(1)) if nm else 0
+        self._enqueue(_Cmd(None, raw))
+
+    def _reject(self, why: str) -> None:
+        self.errors.append(why)
+        self.emit(f"Error:{why}")
+        self.resends.append(self.last_n + 1)
+        self.emit(f"Resend: {self.last_n + 1}")
+        if not self.faults.no_ok_after_resend:
+            self.emit("ok")
+
+    def _enqueue(self, cmd: _Cmd) -> None:
+        if cmd.text.startswith("M112"):
+            self.killed = True
+            self.emit("Error:Printer halted. kill() called!")
+            return
+        if cmd.text.startswith("M108"):
+            self.wait_heater = None   # emergency parser: break out of a heating wait at once
+        if cmd.text.startswith("M410"):
+            self.queue.clear()
+            self.busy_until = None
+        self.queue.append(cmd)
+        self.max_queue = max(self.max_queue, len(self.queue))
+        self.log.append(cmd.text)
+
+    # -- running -----------------------------------------------------------------------------
+    def tick(self, now: float) -> float | None:
+        self._heat(now)
+        if self.killed:
+            return None
+        if self.wait_heater is not None:
+            h = self.wait_heater
+            if now >= self.next_temp_report:
+                self.next_temp_report = now + 1.0 / self.speed
+                self.emit(" " + self._temps() + " W:?")
+            if abs(self.temp[h] - self.target[h]) <= 1.0:
+                self.wait_heater = None
+                self._finish(now)
+            return min(self.next_temp_report, now + 0.01)
+        if self.busy_until is not None:
+            if now >= self.busy_until:
+                self.busy_until = None
+                self._finish(now)
+            else:
+                if self.home_running and now >= self.next_keepalive:
+                    self.next_keepalive = now + self.keepalive
+                    self.emit("echo:busy: processing")
+                return min(self.busy_until, self.next_keepalive if self.home_running else self.busy_until)
+        while self.queue and self.busy_until is None and self.wait_heater is None:
+            self._start(self.queue[0], now)
+            if self.busy_until is None and self.wait_heater is None:
+                self._finish(now)
+        if self.busy_until is not None:
+            return self.busy_until
+        return None
+
+    home_running = False
+
+    def _start(self, cmd: _Cmd, now: float) -> None:
+        t = cmd.text.upper()
+        head = t.split()[0] if t.split() else ""
+        vals = {m.group(1): float(m.group(2)) for m in re.finditer(r"([A-Z])([-+]?\d*\.?\d+)", t[len(head):])}
+        self.home_running = False
+        if head in ("G28", "G29"):
+            self.home_running = True
+            self.next_keepalive = now + self.keepalive
+            self.busy_until = now + self.home_time
+            self.pos = [0.0, 0.0, 0.0]
+        elif head in ("G0", "G1", "G00", "G01"):
+            if "F" in vals:
+                self.feed = vals["F"]
+            tgt = list(self.pos)
+            for ax, k in enumerate("XYZ"):
+                if k in vals:
+                    tgt[ax] = tgt[ax] + vals[k] if self.relative else vals[k]
+            d = math.dist(self.pos, tgt)
+            self.pos = tgt
+            dur = d / max(self.feed, 1.0) * 60.0 / self.speed
+            if dur > 0.0005:
+                self.busy_until = now + dur
+        elif head == "G90":
+            self.relative = False
+        elif head == "G91":
+            self.relative = True
+        elif head in ("M104", "M109") and "S" in vals:
+            self.target["T"] = vals["S"]
+            if head == "M109":
+                self.wait_heater = "T"
+                self.next_temp_report = now
+        elif head in ("M140", "M190") and "S" in vals:
+            self.target["B"] = vals["S"]
+            if head == "M190":
+                self.wait_heater = "B"
+                self.next_temp_report = now
+        elif head == "G4":
+            self.busy_until = now + (vals.get("P", 0.0) / 1000.0 + vals.get("S", 0.0)) / self.speed
+
+    def _finish(self, now: float) -> None:
+        cmd = self.queue.popleft()
+        self.executed.append(cmd.text)
+        self.executed_n.append(cmd.n)
+        head = cmd.text.split()[0].upper() if cmd.text.split() else ""
+        self.acks += 1
+        if head == "M105":
+            self.emit("ok " + self._temps())
+        elif head == "M114":
+            x, y, z = self.pos
+            self.emit(f"X:{x:.2f} Y:{y:.2f} Z:{z:.2f} E:0.00 Count X:0 Y:0 Z:0")
+            self.emit("ok")
+        elif re.match(r"[GMT]\d", head) or head == "":
+            self.emit("ok")
+        else:
+            self.emit(f'echo:Unknown command: "{cmd.text}"')
+            self.emit("ok")
+        f = self.faults
+        if f.stray_ok_after is not None and self.acks == f.stray_ok_after:
+            self.emit("ok")
+        if f.reset_after is not None and self.acks == f.reset_after:
+            f.reset_after = None
+            self.power_on()
+        if f.vanish_after is not None and self.acks == f.vanish_after:
+            self._flush_tx(now + 1e9)
+            self.vanish()
+
+    def _heat(self, now: float) -> None:
+        dt = now - self._heat_clock
+        self._heat_clock = now
+        for h in ("T", "B"):
+            goal = self.target[h] if self.target[h] > 0 else 25.0
+            step = self.heat_rate * dt
+            cur = self.temp[h]
+            self.temp[h] = min(goal, cur + step) if goal > cur else max(goal, cur - step)
+
+    def _temps(self) -> str:
+        return (f"T:{self.temp['T']:.2f} /{self.target['T']:.2f} "
+                f"B:{self.temp['B']:.2f} /{self.target['B']:.2f} @:0 B@:0")

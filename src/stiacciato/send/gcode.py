@@ -1,0 +1,224 @@
+"""G-code as the senders see it: lines tied to their file line numbers, and the modal state.
+
+Kept apart from the protocols because GRBL, Marlin and the resume logic all need the same
+answer to "which file line is this?" — the journal is only useful if that number is exact.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..errors import StiacciatoError
+
+_PAREN = re.compile(r"\([^)]*\)")
+_WORD = re.compile(r"([A-Za-z])\s*([-+]?(?:\d+\.?\d*|\.\d+))")
+MOTION_G = {0.0, 1.0, 2.0, 3.0}
+# Commands whose completion may legitimately take minutes (homing, probing, heating, waiting).
+LONG_COMMANDS = ("G28", "G29", "M109", "M190", "M400", "M600", "G4", "M303")
+
+
+@dataclass(frozen=True)
+class Line:
+    """One line to send: `number` is its 1-based line in the file, `text` what goes on the wire."""
+
+    number: int
+    text: str
+
+    @property
+    def is_motion(self) -> bool:
+        return is_motion(self.text)
+
+
+@dataclass
+class Program:
+    path: Path
+    lines: list[Line]
+    total_file_lines: int
+    sha256: str
+
+    def index_after(self, file_line: int) -> int:
+        """Index of the first line to send after file line `file_line` (for resume)."""
+        for i, ln in enumerate(self.lines):
+            if ln.number > file_line:
+                return i
+        return len(self.lines)
+
+
+def strip_comments(raw: str) -> str:
+    """Drop `( … )` and `; …` comments and surrounding blanks; `%` tape markers become empty."""
+    text = _PAREN.sub("", raw)
+    text = text.split(";", 1)[0].strip()
+    return "" if text == "%" else text
+
+
+def grbl_text(raw: str) -> str:
+    """GRBL form: comments and all spaces gone (GRBL ignores them; they only cost buffer)."""
+    return "".join(strip_comments(raw).split())
+
+
+def marlin_text(raw: str) -> str:
+    """Marlin form: comments gone, inner spaces kept (M117 messages need them), `*` refused."""
+    return " ".join(strip_comments(raw).split())
+
+
+def load(path: str | Path, protocol: str) -> Program:
+    """Read a G-code file into the lines to send, refusing what no controller would accept."""
+    p = Path(path)
+    if not p.is_file():
+        raise StiacciatoError("no such G-code file", file=p)
+    data = p.read_bytes()
+    try:
+        text = data.decode("ascii")
+    except UnicodeDecodeError as err:
+        line_no = data[: err.start].count(b"\n") + 1
+        raise StiacciatoError("G-code must be plain ASCII (a controller would choke on this byte)",
+                              file=p, line=line_no) from None
+    norm = grbl_text if protocol == "grbl" else marlin_text
+    raw_lines = text.splitlines()
+    lines: list[Line] = []
+    for i, raw in enumerate(raw_lines, start=1):
+        t = norm(raw)
+        if not t:
+            continue
+        if protocol == "marlin" and "*" in t:
+            raise StiacciatoError("a '*' in a line clashes with Marlin's checksum marker",
+                                  file=p, line=i)
+        if protocol == "marlin" and re.match(r"[Nn]\d", t):
+            t = re.sub(r"^[Nn]\d+\s*", "", t)  # we number lines ourselves
+            if not t:
+                continue
+        lines.append(Line(i, t))
+    if not lines:
+        raise StiacciatoError("the G-code file has no commands", file=p)
+    return Program(p, lines, len(raw_lines), hashlib.sha256(data).hexdigest())
+
+
+def words(text: str) -> list[tuple[str, float]]:
+    return [(m.group(1).upper(), float(m.group(2))) for m in _WORD.finditer(text)]
+
+
+def is_motion(text: str) -> bool:
+    """Does this line put a block in the planner? (a move, an arc or a dwell)."""
+    ws = words(text)
+    gs = [v for k, v in ws if k == "G"]
+    if any(g in MOTION_G or g == 4.0 for g in gs):
+        return True
+    # Axis words alone move in the current motion mode.
+    return any(k in "XYZABCE" for k, _ in ws) and not any(g in (10.0, 92.0, 28.1, 30.1) for g in gs)
+
+
+def is_long(text: str) -> bool:
+    head = text.split()[0].upper() if text.split() else ""
+    head = re.sub(r"^([GM])0*(\d)", r"\1\2", head)
+    return any(head == c for c in LONG_COMMANDS)
+
+
+def marlin_checksum(payload: bytes) -> int:
+    """Marlin/RepRap checksum: XOR of every byte before the `*`."""
+    cs = 0
+    for b in payload:
+        cs ^= b
+    return cs
+
+
+def marlin_frame(n: int, text: str) -> bytes:
+    """`N<n> <text>*<cs>\\n`, the exact bytes Marlin checks."""
+    payload = f"N{n} {text}".encode("ascii")
+    return payload + f"*{marlin_checksum(payload)}\n".encode("ascii")
+
+
+@dataclass
+class ModalState:
+    """What a controller remembers between lines, tracked to restart a job in the middle."""
+
+    units: str = "G21"
+    distance: str = "G90"
+    wcs: str = "G54"
+    plane: str = "G17"
+    feed_mode: str = "G94"
+    motion: str = "G0"
+    spindle: str = "M5"
+    spindle_speed: float | None = None
+    coolant: str = "M9"
+    feed: float | None = None
+    pos: list[float | None] = field(default_factory=lambda: [None, None, None])  # X Y Z, file units
+    extruder_mode: str = "M82"
+    e: float | None = None
+    hotend: float | None = None
+    bed: float | None = None
+    fan: float | None = None
+    unsafe: str | None = None  # why a restart can't be computed, if it can't
+
+    def feed_line(self, line: Line) -> None:
+        ws = words(line.text)
+        gs = [v for k, v in ws if k == "G"]
+        ms = [v for k, v in ws if k == "M"]
+        vals = {k: v for k, v in ws if k not in "GM"}
+        for g in gs:
+            if g in (20.0, 21.0):
+                self.units = f"G{int(g)}"
+            elif g in (90.0, 91.0):
+                self.distance = f"G{int(g)}"
+            elif 54.0 <= g <= 59.0:
+                self.wcs = f"G{int(g)}"
+            elif g in (17.0, 18.0, 19.0):
+                self.plane = f"G{int(g)}"
+            elif g in (93.0, 94.0):
+                self.feed_mode = f"G{int(g)}"
+            elif g in MOTION_G:
+                self.motion = f"G{int(g)}"
+            elif g in (92.0, 28.0, 30.0) or (g == 10.0 and vals.get("L") == 20.0) or g == 53.0:
+                if g == 92.0 and set(vals) <= {"E"}:
+                    self.e = vals.get("E", 0.0)  # printers reset E all the time: that's fine
+                    continue
+                if g == 28.0 and not any(k in vals for k in "XYZ"):
+                    self.pos = [None, None, None]
+                    continue
+                self.unsafe = self.unsafe or f"line {line.number}: {line.text} changes coordinates"
+        for m in ms:
+            if m in (3.0, 4.0, 5.0):
+                self.spindle = f"M{int(m)}"
+            elif m in (7.0, 8.0, 9.0):
+                self.coolant = f"M{int(m)}"
+            elif m in (82.0, 83.0):
+                self.extruder_mode = f"M{int(m)}"
+            elif m in (104.0, 109.0) and "S" in vals:
+                self.hotend = vals["S"]
+            elif m in (140.0, 190.0) and "S" in vals:
+                self.bed = vals["S"]
+            elif m == 106.0:
+                self.fan = vals.get("S", 255.0)
+            elif m == 107.0:
+                self.fan = 0.0
+        if "F" in vals:
+            self.feed = vals["F"]
+        if "S" in vals and not any(m in (104.0, 109.0, 140.0, 190.0, 106.0) for m in ms):
+            self.spindle_speed = vals["S"]
+        moving = (any(g in MOTION_G for g in gs) or not gs) and not any(
+            g in (4.0, 10.0, 28.0, 30.0, 92.0, 53.0) for g in gs)
+        if moving:
+            for ax, k in enumerate("XYZ"):
+                if k in vals:
+                    cur = self.pos[ax]
+                    if self.distance == "G91":
+                        self.pos[ax] = None if cur is None else cur + vals[k]
+                    else:
+                        self.pos[ax] = vals[k]
+            if "E" in vals:
+                if self.extruder_mode == "M83":
+                    pass
+                else:
+                    self.e = vals["E"]
+
+
+def modal_state_at(program: Program, file_line: int) -> ModalState:
+    """The controller's state after file line `file_line` ran (lines after it not yet)."""
+    st = ModalState()
+    for ln in program.lines:
+        if ln.number > file_line:
+            break
+        st.feed_line(ln)
+    return st

@@ -1,0 +1,512 @@
+"""GRBL 1.1 streaming by character counting (the protocol in GRBL's interface docs).
+
+The controller's serial ring (128 bytes) drops what doesn't fit, so the sender keeps the sum of
+unacknowledged bytes at or under it. Only `ok` and `error:N` acknowledge a line — `ALARM:N`,
+`<…>` status reports, `[MSG:…]` and the welcome banner are pushed messages that must never
+move the count (mixing them up is the commonest bug in the big senders' trackers). An `ok`
+means "parsed and planned", not "cut": up to a planner's worth of blocks is still to move, so
+the journal's *complete* line trails the acknowledged one.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from collections import deque
+from dataclasses import dataclass
+
+from ..errors import StiacciatoError
+from .common import Cancel, Eta, Progress, ProgressFn, SendResult, SendStopped
+from .gcode import Line, Program
+from .journal import Journal
+from .link import Link, LinkLost
+
+# GRBL 1.1's own tables (doc/csv/error_codes_en_US.csv and alarm_codes_en_US.csv).
+ERRORS: dict[int, str] = {
+    1: "G-code words consist of a letter and a value. Letter was not found.",
+    2: "Missing the expected G-code word value or numeric value format is not valid.",
+    3: "Grbl '$' system command was not recognized or supported.",
+    4: "Negative value received for an expected positive value.",
+    5: "Homing cycle failure. Homing is not enabled via settings.",
+    6: "Minimum step pulse time must be greater than 3usec.",
+    7: "An EEPROM read failed. Auto-restoring affected EEPROM to default values.",
+    8: "Grbl '$' command cannot be used unless Grbl is IDLE. Ensures smooth operation during a job.",
+    9: "G-code commands are locked out during alarm or jog state.",
+    10: "Soft limits cannot be enabled without homing also enabled.",
+    11: "Max characters per line exceeded. Received command line was not executed.",
+    12: "Grbl '$' setting value cause the step rate to exceed the maximum supported.",
+    13: "Safety door detected as opened and door state initiated.",
+    14: "Build info or startup line exceeded EEPROM line length limit. Line not stored.",
+    15: "Jog target exceeds machine travel. Jog command has been ignored.",
+    16: "Jog command has no '=' or contains prohibited g-code.",
+    17: "Laser mode requires PWM output.",
+    20: "Unsupported or invalid g-code command found in block.",
+    21: "More than one g-code command from same modal group found in block.",
+    22: "Feed rate has not yet been set or is undefined.",
+    23: "G-code command in block requires an integer value.",
+    24: "More than one g-code command that requires axis words found in block.",
+    25: "Repeated g-code word found in block.",
+    26: "No axis words found in block for g-code command or current modal state which requires them.",
+    27: "Line number value is invalid.",
+    28: "G-code command is missing a required value word.",
+    29: "G59.x work coordinate systems are not supported.",
+    30: "G53 only allowed with G0 and G1 motion modes.",
+    31: "Axis words found in block when no command or current modal state uses them.",
+    32: "G2 and G3 arcs require at least one in-plane axis word.",
+    33: "Motion command target is invalid.",
+    34: "Arc radius value is invalid.",
+    35: "G2 and G3 arcs require at least one in-plane offset word.",
+    36: "Unused value words found in block.",
+    37: "G43.1 dynamic tool length offset is not assigned to configured tool length axis.",
+    38: "Tool number greater than max supported value.",
+}
+ALARMS: dict[int, str] = {
+    1: "Hard limit has been triggered. Machine position is likely lost due to sudden halt. "
+       "Re-homing is highly recommended.",
+    2: "Soft limit alarm. G-code motion target exceeds machine travel. Machine position retained. "
+       "Alarm may be safely unlocked.",
+    3: "Reset while in motion. Machine position is likely lost due to sudden halt. "
+       "Re-homing is highly recommended.",
+    4: "Probe fail. Probe is not in the expected initial state before starting probe cycle.",
+    5: "Probe fail. Probe did not contact the workpiece within the programmed travel.",
+    6: "Homing fail. The active homing cycle was reset.",
+    7: "Homing fail. Safety door was opened during homing cycle.",
+    8: "Homing fail. Pull off travel failed to clear limit switch.",
+    9: "Homing fail. Could not find limit switch within search distances.",
+}
+LINE_BUFFER = 80          # GRBL's line buffer: longer lines are refused with error:11
+PLANNER_BLOCKS = 15       # GRBL 1.1 on an ATmega328P; $I's [OPT:…] says otherwise if it differs
+RESET = b"\x18"
+
+
+def error_text(code: int) -> str:
+    return ERRORS.get(code, "unknown error code")
+
+
+def alarm_text(code: int) -> str:
+    return ALARMS.get(code, "unknown alarm code")
+
+
+@dataclass
+class Status:
+    state: str
+    mpos: tuple[float, ...] | None = None
+    wpos: tuple[float, ...] | None = None
+    planner_free: int | None = None
+    rx_free: int | None = None
+    line: int | None = None
+    t: float = 0.0
+
+
+_STATUS = re.compile(r"^<(.*)>$")
+
+
+def parse_status(text: str) -> Status | None:
+    """`<Run|MPos:1.000,2.000,0.000|Bf:15,128|FS:500,0>` -> Status."""
+    m = _STATUS.match(text)
+    if not m:
+        return None
+    fields = m.group(1).split("|")
+    st = Status(fields[0], t=time.monotonic())
+    for f in fields[1:]:
+        key, _, val = f.partition(":")
+        try:
+            if key == "MPos":
+                st.mpos = tuple(float(v) for v in val.split(","))
+            elif key == "WPos":
+                st.wpos = tuple(float(v) for v in val.split(","))
+            elif key == "Bf":
+                a, b = val.split(",")[:2]
+                st.planner_free, st.rx_free = int(a), int(b)
+            elif key == "Ln":
+                st.line = int(val)
+        except ValueError:
+            continue
+    return st
+
+
+def is_banner(text: str) -> bool:
+    return text.startswith("Grbl ") or text.startswith("GrblHAL ")
+
+
+class _Stop(Exception):
+    """Internal: leave the stream loop, then clean up and raise SendStopped."""
+
+    def __init__(self, reason: str, line: int | None, reset: bool = True, kind: str = "stop") -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.line = line
+        self.reset = reset
+        self.kind = kind
+
+
+class GrblStreamer:
+    """Stream a Program to GRBL 1.1. `mode="count"` is character counting, `"wait"` send-and-wait."""
+
+    def __init__(self, link: Link, program: Program, *, journal: Journal | None = None,
+                 rx_buffer: int = 128, mode: str = "count", poll_hz: float = 5.0,
+                 cancel: Cancel | None = None, on_progress: ProgressFn | None = None,
+                 boot_wait_s: float = 2.5, status_timeout_s: float = 5.0, stall_s: float = 2.0,
+                 hold_wait_s: float = 3.0, planner_blocks: int | None = None) -> None:
+        if mode not in ("count", "wait"):
+            raise ValueError(mode)
+        self.link = link
+        self.program = program
+        self.journal = journal
+        self.rx_buffer = rx_buffer
+        self.mode = mode
+        self.poll_dt = 1.0 / min(poll_hz, 5.0) if poll_hz > 0 else None  # GRBL: at most 5 Hz
+        self.cancel = cancel or Cancel()
+        self.on_progress = on_progress
+        self.boot_wait = boot_wait_s
+        self.status_timeout = status_timeout_s
+        self.stall = stall_s
+        self.hold_wait = hold_wait_s
+        self.planner_blocks = planner_blocks or PLANNER_BLOCKS
+        self.messages: list[str] = []
+        self.warnings: list[str] = []
+        self.status: Status | None = None
+        self.progress = Progress("grbl", total=0)
+        self._eta = Eta()
+        self._last_progress = 0.0
+        self._started = False
+        self.sent = 0
+        self.acked = 0
+        self.bytes_sent = 0
+
+    # -- small helpers ---------------------------------------------------------------------
+    def _write(self, data: bytes) -> None:
+        self.link.write(data)
+        self.bytes_sent += len(data)
+
+    def _wait_for(self, pred, timeout: float) -> str | None:
+        """Read lines until `pred(line)` holds (returns it) or `timeout` passes (None)."""
+        end = time.monotonic() + timeout
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                return None
+            msg = self.link.get(min(left, 0.05))
+            if msg is None:
+                continue
+            st = parse_status(msg)
+            if st is not None:
+                self.status = st
+            elif msg.startswith("["):
+                self.messages.append(msg)
+            if pred(msg):
+                return msg
+
+    def _command(self, text: str, timeout: float = 5.0) -> tuple[str, list[str]]:
+        """Send-and-wait one line (for `$` commands); returns the ack and lines before it."""
+        self._write(text.encode("ascii") + b"\n")
+        got: list[str] = []
+
+        def pred(m: str) -> bool:
+            got.append(m)
+            return m == "ok" or m.startswith("error:") or m.startswith("ALARM:")
+
+        ack = self._wait_for(pred, timeout)
+        if ack is None:
+            raise StiacciatoError(f"GRBL did not answer '{text}' within {timeout:g} s")
+        return ack, got[:-1]
+
+    def _emit(self, force: bool = False) -> None:
+        if self.on_progress is None:
+            return
+        now = time.monotonic()
+        if not force and now - self._last_progress < 0.1:
+            return
+        self._last_progress = now
+        p = self.progress
+        if self.status is not None:
+            p.state = self.status.state
+            p.position = self.status.wpos or self.status.mpos
+        p.sent, p.acked = self.sent, self.acked
+        p.eta_s = self._eta.update(self.acked, p.total)
+        self.on_progress(p)
+
+    # -- connecting ------------------------------------------------------------------------
+    def handshake(self) -> None:
+        """Wait for the welcome banner (opening the port resets most boards); soft-reset if none.
+
+        Starting from a reset also guarantees an empty receive buffer, which character counting
+        assumes.
+        """
+        banner = self._wait_for(is_banner, self.boot_wait)
+        if banner is None:
+            self._write(RESET)
+            banner = self._wait_for(is_banner, self.boot_wait)
+        if banner is None:
+            raise StiacciatoError(f"no GRBL answered on {self.link.name} (no welcome banner; "
+                                  "is it a GRBL controller, at this baud rate?)")
+        if not banner.startswith("Grbl 1.1") and not banner.startswith("GrblHAL"):
+            self.warnings.append(f"controller says '{banner}'; this sender speaks GRBL 1.1")
+        self.link.drain()
+        self._write(b"?")
+        self._wait_for(lambda m: m.startswith("<"), 1.0)
+        if self.status is not None and self.status.state.startswith("Alarm"):
+            raise StiacciatoError("GRBL is in alarm (locked): home it ($H) or unlock it ($X) "
+                                  "before sending a job")
+        ack, lines = self._command("$I")
+        for m in lines:
+            opt = re.match(r"\[OPT:[^,]*,(\d+),(\d+)", m)
+            if opt:
+                blocks, rx = int(opt.group(1)), int(opt.group(2))
+                self.planner_blocks = blocks
+                if rx < self.rx_buffer:
+                    self.warnings.append(f"the controller's receive buffer is {rx} bytes, "
+                                         f"not {self.rx_buffer}: using {rx}")
+                    self.rx_buffer = rx
+        self._started = True
+
+    # -- streaming -------------------------------------------------------------------------
+    def check(self) -> None:
+        """A `$C` check-mode pass: GRBL parses every line without moving. Stops at the first error."""
+        ack, _ = self._command("$C")
+        if ack != "ok":
+            raise StiacciatoError(f"GRBL refused check mode ($C): {ack}")
+        try:
+            self._stream(list(self.program.lines), check=True)
+        except _Stop as stop:
+            try:
+                self._write(RESET)   # leaves check mode and purges the buffer
+                self._wait_for(is_banner, self.boot_wait)
+            except LinkLost:
+                pass
+            raise SendStopped(f"check pass ($C): {stop.reason}", self.result(False, stop.reason),
+                              file=self.program.path, line=stop.line) from None
+        self._command("$C")          # leaving check mode soft-resets GRBL
+        self._wait_for(is_banner, self.boot_wait)
+        self.link.drain()
+        self.sent = self.acked = 0
+
+    def run(self, items: list[Line], floor: int = 0) -> SendResult:
+        """Stream `items` (number 0 = a synthetic resume line). Raises SendStopped on any stop."""
+        self._floor = floor
+        self._complete = floor
+        self._t0 = time.monotonic()
+        self.progress.total = len(items)
+        try:
+            self._stream(items, check=False)
+        except _Stop as stop:
+            self._abort(stop)
+        except LinkLost as err:
+            self._abort(_Stop(f"{err}", self._last_acked_line(), reset=False, kind="lost"))
+        if self.journal:
+            self.journal.set_complete(self._last_line)
+            self.journal.event("done")
+        self.progress.complete = self._last_line
+        self._emit(force=True)
+        return self.result(True, None)
+
+    def result(self, completed: bool, reason: str | None) -> SendResult:
+        return SendResult(
+            path=self.program.path, port=self.link.name, protocol="grbl", completed=completed,
+            lines_total=len(self.program.lines), lines_sent=self.sent, lines_acked=self.acked,
+            last_acked_line=self._last_acked_line(), last_complete_line=getattr(self, "_complete", 0),
+            elapsed_s=time.monotonic() - getattr(self, "_t0", time.monotonic()),
+            bytes_sent=self.bytes_sent, journal=self.journal.path if self.journal else None,
+            warnings=self.warnings, messages=self.messages, stop_reason=reason)
+
+    def _last_acked_line(self) -> int:
+        return max(getattr(self, "_acked_line", 0), getattr(self, "_floor", 0))
+
+    def _stream(self, items: list[Line], check: bool) -> None:
+        n = len(items)
+        self._items = items
+        self._last_line = max((ln.number for ln in items), default=0)
+        self._acked_line = getattr(self, "_floor", 0)
+        pending: deque[tuple[int, int]] = deque()   # (item index, bytes) awaiting ok/error
+        inflight = 0
+        i = 0
+        acked_motion: deque[int] = deque(maxlen=64)
+        sync_wait = False                            # a `$` line is out: nothing else goes
+        next_poll = time.monotonic()
+        last_ack_t = time.monotonic()
+        last_rx_t = time.monotonic()
+        idle_since_ack = 0
+        self.acked = self.sent = 0
+        for ln in items:
+            if len(ln.text) + 1 > min(LINE_BUFFER, self.rx_buffer):
+                raise _Stop(f"line is {len(ln.text)} characters; GRBL takes at most "
+                            f"{LINE_BUFFER - 1}", ln.number, reset=False)
+        while True:
+            if self.cancel.requested:
+                raise _Stop(self.cancel.reason, self._acked_line, kind="cancel")
+            # 1. fill the controller's buffer
+            while i < n and not sync_wait:
+                text = items[i].text
+                if text.startswith("$"):
+                    if pending or (not check and self.status and self.status.state != "Idle"):
+                        break                     # $ goes send-and-wait, on an idle machine
+                    sync_wait = True
+                elif self.mode == "wait" and pending:
+                    break
+                data = text.encode("ascii") + b"\n"
+                if inflight + len(data) > self.rx_buffer:
+                    break
+                self._write(data)
+                pending.append((i, len(data)))
+                inflight += len(data)
+                self.sent += 1
+                i += 1
+                if self.mode == "wait":
+                    break
+            now = time.monotonic()
+            if self.poll_dt is not None and now >= next_poll:
+                self._write(b"?")
+                next_poll = now + self.poll_dt
+            if i >= n and not pending:
+                if check or (self.status is not None and self.status.state == "Idle"
+                             and self.status.t > last_ack_t
+                             and (self.status.planner_free in (None, self.planner_blocks))):
+                    if not check:
+                        self._complete = max(self._complete, self._last_line)
+                    return
+                if self.poll_dt is None:
+                    self._write(b"?")
+                    time.sleep(0.05)
+            # 2. read what the controller says
+            timeout = 0.05 if self.poll_dt is None else max(0.0, min(next_poll - now, 0.05))
+            msg = self.link.get(timeout)
+            now = time.monotonic()
+            if msg is None:
+                if self.poll_dt is not None and now - last_rx_t > self.status_timeout:
+                    raise _Stop(f"GRBL stopped answering for {self.status_timeout:g} s",
+                                self._acked_line, reset=True, kind="lost")
+                continue
+            last_rx_t = now
+            if msg == "ok" or msg.startswith("error:"):
+                if not pending:
+                    self.warnings.append(f"'{msg}' with no line outstanding (ignored)")
+                    continue
+                idx, nbytes = pending.popleft()
+                inflight -= nbytes
+                ln = items[idx]
+                if items[idx].text.startswith("$"):
+                    sync_wait = False
+                if msg.startswith("error:"):
+                    code = _int(msg[6:])
+                    where = ln.number or None
+                    raise _Stop(f"GRBL error:{code} ({error_text(code)}) on '{ln.text}'",
+                                where, kind="error")
+                self.acked += 1
+                last_ack_t = now
+                idle_since_ack = 0
+                if check:
+                    continue
+                if ln.number:
+                    self._acked_line = ln.number
+                if ln.is_motion:
+                    acked_motion.append(idx)
+                self._update_complete(idx, acked_motion, None)
+                if self.journal and ln.number:
+                    self.journal.ack(ln.number, self._complete)
+                self.progress.line = self._acked_line
+                self.progress.complete = self._complete
+                self._emit()
+                continue
+            st = parse_status(msg)
+            if st is not None:
+                self.status = st
+                if not check and pending == deque() and i >= n:
+                    pass
+                if not check:
+                    self._update_complete(self._last_acked_idx(pending, i), acked_motion, st)
+                    if self.journal:
+                        self.journal.set_complete(self._complete)
+                # a line lost on the wire: the controller sits idle, empty, yet owes us an ok
+                if pending and st.state == "Idle" and st.rx_free in (None, self.rx_buffer) \
+                        and st.planner_free in (None, self.planner_blocks) \
+                        and now - last_ack_t > self.stall:
+                    idle_since_ack += 1
+                    if idle_since_ack >= 2:
+                        first = items[pending[0][0]].number
+                        raise _Stop(f"GRBL is idle with {len(pending)} line(s) unacknowledged: "
+                                    "a line was lost on the link", first or None, kind="desync")
+                self._emit()
+                continue
+            if msg.startswith("ALARM:"):
+                code = _int(msg[6:])
+                raise _Stop(f"GRBL ALARM:{code} ({alarm_text(code)})", self._acked_line, kind="alarm")
+            if is_banner(msg):
+                raise _Stop("GRBL reset in the middle of the job (welcome banner received): "
+                            "what was buffered is lost", self._acked_line, reset=False, kind="reset")
+            self.messages.append(msg)
+
+    def _last_acked_idx(self, pending: deque, i: int) -> int:
+        return (pending[0][0] - 1) if pending else (i - 1)
+
+    def _update_complete(self, last_idx: int, acked_motion: deque[int], st: Status | None) -> None:
+        """Last file line surely executed: before the oldest block the planner may still hold."""
+        if last_idx < 0:
+            return
+        if st is not None and st.planner_free is not None:
+            held = max(0, self.planner_blocks - st.planner_free)
+        elif st is not None and st.state == "Idle":
+            held = 0
+        else:
+            held = self.planner_blocks
+        recent = [j for j in acked_motion if j <= last_idx]
+        if held == 0:
+            first_unsure = last_idx + 1
+        elif len(recent) >= held:
+            first_unsure = recent[-held]
+        else:
+            first_unsure = recent[0] if recent else last_idx + 1
+        done = self._number_before(first_unsure)
+        if done > self._complete:
+            self._complete = done
+
+    def _number_before(self, idx: int) -> int:
+        for j in range(idx - 1, -1, -1):
+            if self._items[j].number:
+                return self._items[j].number
+        return self._floor
+
+    # -- stopping --------------------------------------------------------------------------
+    def _abort(self, stop: _Stop) -> None:
+        """Stop the machine safely, journal where it stood, raise SendStopped."""
+        notes = []
+        try:
+            if stop.kind == "cancel":
+                notes.append(self._cancel_sequence())
+            elif stop.reset:
+                self._write(RESET)   # purge GRBL's buffer so nothing more runs
+                self._wait_for(is_banner, self.boot_wait)
+        except (LinkLost, StiacciatoError):
+            notes.append("the controller could not be reached to stop it")
+        if self.journal:
+            self.journal.event(stop.kind if stop.kind in ("cancel", "lost") else "stop",
+                               reason=stop.reason, line=stop.line)
+        res = self.result(False, stop.reason)
+        where = f"lines up to {self._complete} are complete"
+        if self.journal:
+            where += f"; journal {self.journal.path.name}, resume with --resume"
+        text = "; ".join([stop.reason] + [n for n in notes if n] + [where])
+        raise SendStopped(text, res, file=self.program.path, line=stop.line,
+                          cancelled=stop.kind == "cancel") from None
+
+    def _cancel_sequence(self) -> str:
+        """Ctrl-C: feed hold, wait for the stop, soft reset, spindle off."""
+        self._write(b"!")
+        end = time.monotonic() + self.hold_wait
+        while time.monotonic() < end:
+            self._write(b"?")
+            msg = self._wait_for(lambda m: m.startswith("<"), 0.25)
+            if msg and (msg.startswith("<Hold:0") or msg.startswith("<Idle")):
+                break
+        self._write(RESET)
+        self._wait_for(is_banner, self.boot_wait)
+        self.link.drain()
+        self._write(b"M5\n")
+        self._wait_for(lambda m: m == "ok" or m.startswith("error:"), 1.0)
+        return "feed hold, soft reset and spindle off (M5) sent"
+
+
+def _int(text: str) -> int:
+    try:
+        return int(text.strip())
+    except ValueError:
+        return -1

@@ -1,0 +1,151 @@
+"""The job journal: where a job stood, written durably while it runs.
+
+One JSON object a line, appended and fsync'd in batches (every `flush_s` seconds and at every
+event), so a kill or power cut loses at most the last batch — and a lagging journal only errs on
+the safe side: it says fewer lines are complete than really are, so a resume re-cuts air rather
+than skipping material. A torn last line (killed mid-write) is ignored on reading.
+
+Records: `start` (file, sha256, protocol, lines, resume_from), `ack` (first..last file lines
+acknowledged since the previous record, and the last line known *complete*), and `stop`/`done`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..errors import StiacciatoError
+
+
+def journal_path_for(gcode: str | Path) -> Path:
+    p = Path(gcode)
+    return p.with_name(p.name + ".journal")
+
+
+class Journal:
+    """Append-only, fsync'd in batches. Library code: never prints."""
+
+    def __init__(self, path: str | Path, flush_s: float = 0.25) -> None:
+        self.path = Path(path)
+        self.flush_s = flush_s
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh = open(self.path, "a", encoding="utf-8")
+        self._first_ack: int | None = None
+        self._last_ack: int | None = None
+        self._complete: int | None = None
+        self._dirty = False
+        self._last_flush = time.monotonic()
+        self.acked = 0
+        self.complete = 0
+
+    def _write(self, rec: dict[str, Any], sync: bool = True) -> None:
+        rec.setdefault("t", round(time.time(), 3))
+        self._fh.write(json.dumps(rec, separators=(",", ":")) + "\n")
+        if sync:
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+            self._last_flush = time.monotonic()
+
+    def start(self, **info: Any) -> None:
+        self._write({"kind": "start", **info})
+
+    def ack(self, file_line: int, complete: int | None = None) -> None:
+        """Line `file_line` was acknowledged; lines up to `complete` are known executed."""
+        if self._first_ack is None:
+            self._first_ack = file_line
+        self._last_ack = file_line
+        self.acked = file_line
+        if complete is not None and complete > self.complete:
+            self.complete = complete
+            self._complete = complete
+        self._dirty = True
+        if time.monotonic() - self._last_flush >= self.flush_s:
+            self.flush()
+
+    def set_complete(self, complete: int) -> None:
+        if complete > self.complete:
+            self.complete = complete
+            self._complete = complete
+            self._dirty = True
+            if time.monotonic() - self._last_flush >= self.flush_s:
+                self.flush()
+
+    def flush(self) -> None:
+        if not self._dirty:
+            return
+        rec: dict[str, Any] = {"kind": "ack", "complete": self.complete}
+        if self._first_ack is not None:
+            rec["first"] = self._first_ack
+            rec["last"] = self._last_ack
+        self._write(rec)
+        self._first_ack = self._last_ack = None
+        self._dirty = False
+
+    def event(self, kind: str, **info: Any) -> None:
+        self.flush()
+        self._write({"kind": kind, "acked": self.acked, "complete": self.complete, **info})
+
+    def close(self) -> None:
+        try:
+            self.flush()
+        finally:
+            self._fh.close()
+
+
+@dataclass
+class JournalState:
+    path: Path
+    file: str | None = None
+    sha256: str | None = None
+    protocol: str | None = None
+    lines: int | None = None
+    acked: int = 0               # last file line acknowledged
+    complete: int = 0            # last file line known executed
+    finished: bool = False       # a `done` record closes the last run
+    stop_reason: str | None = None
+    stop_line: int | None = None
+    runs: int = 0
+    records: list[dict[str, Any]] = field(default_factory=list, repr=False)
+
+
+def read(path: str | Path) -> JournalState:
+    """Where the last run stood. Tolerates a torn last line; refuses a missing journal."""
+    p = Path(path)
+    if not p.is_file():
+        raise StiacciatoError("no journal to resume from (was the job ever sent?)", file=p)
+    st = JournalState(p)
+    for raw in p.read_text(encoding="utf-8", errors="replace").splitlines():
+        try:
+            rec = json.loads(raw)
+        except json.JSONDecodeError:
+            continue
+        if not isinstance(rec, dict):
+            continue
+        st.records.append(rec)
+        kind = rec.get("kind")
+        if kind == "start":
+            st.runs += 1
+            st.file = rec.get("file", st.file)
+            st.sha256 = rec.get("sha256", st.sha256)
+            st.protocol = rec.get("protocol", st.protocol)
+            st.lines = rec.get("lines", st.lines)
+            st.finished = False
+            st.stop_reason = st.stop_line = None
+            base = int(rec.get("resume_from") or 0)
+            st.complete = st.acked = base
+        elif kind == "ack":
+            if "last" in rec:
+                st.acked = int(rec["last"])
+            st.complete = max(st.complete, int(rec.get("complete", 0)))
+        elif kind in ("stop", "done"):
+            st.acked = int(rec.get("acked", st.acked))
+            st.complete = max(st.complete, int(rec.get("complete", 0)))
+            st.finished = kind == "done"
+            if kind == "stop":
+                st.stop_reason = rec.get("reason")
+                st.stop_line = rec.get("line")
+    return st

@@ -1,0 +1,359 @@
+"""Marlin / RepRap streaming: numbered, checksummed lines and the resend dance.
+
+Every line goes as `N<n> <cmd>*<xor>`; the firmware checks both and answers a bad one with
+`Resend: n` (often followed by an `ok` that acknowledges nothing new). One line is in flight by
+default, as OctoPrint and Printrun do, so an `ok` is never ambiguous; a history of past lines
+answers any resend. `busy:` keeps a long command alive; homing, probing, heating and M400 get
+long timeouts; a `start` in mid-job means the board reset.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from collections import OrderedDict, deque
+from dataclasses import dataclass
+
+from ..errors import StiacciatoError
+from .common import Cancel, Eta, Progress, ProgressFn, SendResult, SendStopped
+from .gcode import Line, Program, is_long, marlin_frame
+from .journal import Journal
+from .link import Link, LinkLost
+
+HISTORY = 200                  # lines kept for resend requests (the brief asks for >= 100)
+MAX_SAME_RESEND = 10           # identical resend requests before giving up
+PLANNER_BLOCKS = 16            # Marlin's BLOCK_BUFFER_SIZE: acked moves that may not have run
+_RESEND = re.compile(r"^(?:Resend|rs)[:\s]\s*N?(\d+)", re.IGNORECASE)
+_TEMP = re.compile(r"\b([TB]\d?):\s*(-?\d+(?:\.\d+)?)\s*/\s*(-?\d+(?:\.\d+)?)")
+_FATAL = ("halted", "kill", "stopped", "mintemp", "maxtemp", "thermal", "heating failed")
+
+
+def parse_temperatures(text: str) -> dict[str, tuple[float, float]]:
+    """`T:200.1 /210.0 B:60.0 /60.0 @:0` -> {"T": (200.1, 210.0), "B": (60.0, 60.0)}."""
+    return {m.group(1): (float(m.group(2)), float(m.group(3))) for m in _TEMP.finditer(text)}
+
+
+@dataclass
+class _Sent:
+    n: int
+    line: Line
+    frame: bytes
+
+
+class _Stop(Exception):
+    def __init__(self, reason: str, line: int | None, kind: str = "stop") -> None:
+        super().__init__(reason)
+        self.reason, self.line, self.kind = reason, line, kind
+
+
+class MarlinStreamer:
+    """Stream a Program to Marlin. `window` lines in flight (1 = send-and-wait, the safe default)."""
+
+    def __init__(self, link: Link, program: Program, *, journal: Journal | None = None,
+                 window: int = 1, timeout_s: float = 10.0, long_timeout_s: float = 1200.0,
+                 boot_wait_s: float = 3.0, resend_grace_s: float = 0.1, max_timeouts: int = 3,
+                 cancel: Cancel | None = None, on_progress: ProgressFn | None = None,
+                 temp_poll_s: float = 5.0) -> None:
+        self.link = link
+        self.program = program
+        self.journal = journal
+        self.window = max(1, window)
+        self.timeout = timeout_s
+        self.long_timeout = long_timeout_s
+        self.boot_wait = boot_wait_s
+        self.resend_grace = resend_grace_s
+        self.max_timeouts = max_timeouts
+        self.cancel = cancel or Cancel()
+        self.on_progress = on_progress
+        self.temp_poll = temp_poll_s
+        self.messages: list[str] = []
+        self.warnings: list[str] = []
+        self.temperatures: dict[str, tuple[float, float]] = {}
+        self.progress = Progress("marlin")
+        self._eta = Eta()
+        self._last_progress = 0.0
+        self.history: OrderedDict[int, _Sent] = OrderedDict()
+        self.next_n = 1
+        self.sent = self.acked = self.bytes_sent = self.resends = 0
+        self._complete = 0
+        self._acked_line = 0
+        self._floor = 0
+        self._t0 = time.monotonic()
+
+    def _write(self, data: bytes) -> None:
+        self.link.write(data)
+        self.bytes_sent += len(data)
+
+    def _emit(self, force: bool = False) -> None:
+        if self.on_progress is None:
+            return
+        now = time.monotonic()
+        if not force and now - self._last_progress < 0.1:
+            return
+        self._last_progress = now
+        p = self.progress
+        p.sent, p.acked, p.line, p.complete = self.sent, self.acked, self._acked_line, self._complete
+        p.temperatures = dict(self.temperatures)
+        p.eta_s = self._eta.update(self.acked, p.total)
+        self.on_progress(p)
+
+    # -- connecting ------------------------------------------------------------------------
+    def handshake(self) -> None:
+        """Wait for `start` (opening the port resets most boards), then `M110 N0`."""
+        end = time.monotonic() + self.boot_wait
+        greeted = False
+        quiet_until = None
+        while time.monotonic() < end:
+            msg = self.link.get(0.05)
+            if msg is None:
+                if greeted and quiet_until is not None and time.monotonic() > quiet_until:
+                    break
+                continue
+            self.messages.append(msg)
+            if msg.strip() == "start":
+                greeted = True
+            if greeted:
+                quiet_until = time.monotonic() + 0.2   # let the boot chatter finish
+        frame = marlin_frame(0, "M110 N0")
+        for attempt in range(3):
+            self._write(frame)
+            ack = self._read_until_ok(self.timeout if greeted else min(self.timeout, 2.0))
+            if ack:
+                break
+        else:
+            raise StiacciatoError(f"no Marlin printer answered on {self.link.name} "
+                                  "(no 'start' greeting and no 'ok' to M110)")
+        self.next_n = 1
+
+    def _read_until_ok(self, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            msg = self.link.get(0.05)
+            if msg is None:
+                continue
+            if msg.startswith("ok"):
+                return True
+            self._note(msg)
+        return False
+
+    def _note(self, msg: str) -> None:
+        temps = parse_temperatures(msg)
+        if temps:
+            self.temperatures.update(temps)
+        elif not msg.startswith("echo:busy"):
+            self.messages.append(msg)
+
+    # -- streaming -------------------------------------------------------------------------
+    def run(self, items: list[Line], floor: int = 0) -> SendResult:
+        self._floor = self._complete = self._acked_line = floor
+        self._t0 = time.monotonic()
+        self.progress.total = len(items)
+        try:
+            self._stream(items)
+        except _Stop as stop:
+            self._abort(stop)
+        except LinkLost as err:
+            self._abort(_Stop(str(err), self._acked_line, kind="lost"))
+        last = max((ln.number for ln in items), default=floor)
+        self._complete = max(self._complete, last)
+        if self.journal:
+            self.journal.set_complete(self._complete)
+            self.journal.event("done")
+        self._emit(force=True)
+        return self.result(True, None)
+
+    def result(self, completed: bool, reason: str | None) -> SendResult:
+        return SendResult(
+            path=self.program.path, port=self.link.name, protocol="marlin", completed=completed,
+            lines_total=len(self.program.lines), lines_sent=self.sent, lines_acked=self.acked,
+            last_acked_line=self._acked_line, last_complete_line=self._complete,
+            elapsed_s=time.monotonic() - self._t0, bytes_sent=self.bytes_sent,
+            journal=self.journal.path if self.journal else None, warnings=self.warnings,
+            messages=self.messages, stop_reason=reason)
+
+    def _send(self, s: _Sent) -> None:
+        self._write(s.frame)
+        self.sent += 1
+
+    def _deadline_for(self, s: _Sent | None) -> float:
+        t = self.long_timeout if (s is not None and is_long(s.line.text)) else self.timeout
+        return time.monotonic() + t
+
+    def _stream(self, items: list[Line]) -> None:
+        queue_ix = 0                              # next item not yet numbered
+        inflight: deque[_Sent] = deque()          # sent, awaiting ok, in order
+        to_send: deque[_Sent] = deque()           # numbered, (re)sending
+        acked_motion: deque[int] = deque(maxlen=PLANNER_BLOCKS + 1)
+        resend_at: float | None = None            # waiting for the ok that follows a Resend
+        stale = 0                                 # duplicate resend requests still expected
+        last_req: int | None = None
+        same_req = 0
+        timeouts = 0
+        deadline = time.monotonic() + self.timeout
+        next_temp = time.monotonic() + self.temp_poll if self.temp_poll else float("inf")
+        while True:
+            if self.cancel.requested:
+                raise _Stop(self.cancel.reason, self._acked_line, kind="cancel")
+            now = time.monotonic()
+            if resend_at is not None and now >= resend_at:
+                resend_at = None                  # no ok came with the Resend: go on
+            # 1. send
+            while resend_at is None and len(inflight) < self.window:
+                if not to_send:
+                    if queue_ix >= len(items):
+                        break
+                    if self.temp_poll and time.monotonic() >= next_temp:
+                        next_temp = time.monotonic() + self.temp_poll
+                        ln = Line(0, "M105")       # temperatures for the display
+                    else:
+                        ln = items[queue_ix]
+                        queue_ix += 1
+                    s = _Sent(self.next_n, ln, marlin_frame(self.next_n, ln.text))
+                    self.next_n += 1
+                    self.history[s.n] = s
+                    while len(self.history) > HISTORY:
+                        self.history.popitem(last=False)
+                    to_send.append(s)
+                s = to_send.popleft()
+                self._send(s)
+                inflight.append(s)
+                deadline = self._deadline_for(s)
+            if not inflight and not to_send and queue_ix >= len(items) and resend_at is None:
+                return
+            # 2. read
+            msg = self.link.get(0.05)
+            now = time.monotonic()
+            if msg is None:
+                if inflight and now > deadline:
+                    timeouts += 1
+                    if timeouts > self.max_timeouts:
+                        raise _Stop(f"the printer stopped answering (no ok for line "
+                                    f"{inflight[0].line.number or 'N' + str(inflight[0].n)})",
+                                    self._acked_line, kind="lost")
+                    # A line may have been lost on the wire: a numbered M105 makes the firmware
+                    # either answer (it was just slow) or ask for the line it missed.
+                    ka = _Sent(self.next_n, Line(0, "M105"), marlin_frame(self.next_n, "M105"))
+                    self.next_n += 1
+                    self.history[ka.n] = ka
+                    self.warnings.append(f"no answer for {self.timeout:g} s; sent N{ka.n} M105")
+                    self._send(ka)
+                    inflight.append(ka)
+                    deadline = now + self.timeout
+                continue
+            low = msg.lower()
+            m = _RESEND.match(msg)
+            if m:
+                n = int(m.group(1))
+                if stale > 0 and n == last_req:
+                    stale -= 1                    # an echo of a request already answered
+                    resend_at = now + self.resend_grace   # its ok, if any, is swallowed too
+                    continue
+                if n not in self.history:
+                    if n >= self.next_n:
+                        self.warnings.append(f"printer asked for line N{n} not yet sent (ignored)")
+                        continue
+                    raise _Stop(f"the printer asked to resend N{n}, older than the "
+                                f"{HISTORY}-line history", self._acked_line)
+                same_req = same_req + 1 if n == last_req else 1
+                last_req = n
+                if same_req > MAX_SAME_RESEND:
+                    ln = self.history[n].line
+                    raise _Stop(f"the printer asked {MAX_SAME_RESEND} times for the same line "
+                                f"(N{n}): the link is too noisy", ln.number or None)
+                self.resends += 1
+                # Everything from n on is discarded by the firmware: send it again, in order.
+                stale = sum(1 for s in inflight if s.n > n)
+                keep = deque(s for s in inflight if s.n < n)
+                inflight = keep
+                to_send = deque(self.history[k] for k in self.history if k >= n
+                                and k < self.next_n)
+                resend_at = now + self.resend_grace   # an ok may follow; swallow it first
+                deadline = now + self.timeout
+                continue
+            if low.startswith("ok"):
+                timeouts = 0
+                temps = parse_temperatures(msg)
+                if temps:
+                    self.temperatures.update(temps)
+                if resend_at is not None:
+                    # Marlin prints `Resend:` and `ok` back to back: this ok acknowledges the
+                    # rejected line, not a new one.
+                    resend_at = None
+                    continue
+                if not inflight:
+                    self.warnings.append("an 'ok' with no line outstanding (ignored)")
+                    continue
+                s = inflight.popleft()
+                self.acked += 1
+                same_req = 0 if (last_req is not None and s.n >= last_req) else same_req
+                if s.line.number:
+                    self._acked_line = s.line.number
+                    if s.line.is_motion:
+                        acked_motion.append(s.line.number)
+                    self._complete = max(self._complete, self._safe_complete(acked_motion, s))
+                    if self.journal:
+                        self.journal.ack(s.line.number, self._complete)
+                deadline = self._deadline_for(inflight[0]) if inflight else now + self.timeout
+                self._emit()
+                continue
+            if "busy" in low:
+                deadline = self._deadline_for(inflight[0] if inflight else None) \
+                    if inflight and is_long(inflight[0].line.text) else now + self.timeout
+                deadline = max(deadline, now + self.timeout)
+                continue
+            if low == "start":
+                raise _Stop("the printer reset in the middle of the job ('start' received); "
+                            "it is not printing any more", self._acked_line, kind="reset")
+            temps = parse_temperatures(msg)
+            if temps:
+                self.temperatures.update(temps)
+                if inflight and is_long(inflight[0].line.text):
+                    deadline = max(deadline, now + self.timeout)   # heating: alive
+                self._emit()
+                continue
+            if low.startswith("error"):
+                if any(word in low for word in _FATAL):
+                    raise _Stop(f"the printer stopped: {msg}", self._acked_line, kind="error")
+                self.messages.append(msg)         # checksum / line-number errors: a Resend follows
+                continue
+            if low.startswith("!!"):
+                raise _Stop(f"the printer stopped: {msg}", self._acked_line, kind="error")
+            self.messages.append(msg)
+
+    def _safe_complete(self, acked_motion: deque[int], s: _Sent) -> int:
+        """An ok means "planned": the last PLANNER_BLOCKS moves may not have run yet."""
+        if len(acked_motion) > PLANNER_BLOCKS:
+            first_unsure = acked_motion[-PLANNER_BLOCKS]
+            return max(self._floor, first_unsure - 1)
+        if acked_motion:
+            return max(self._floor, min(acked_motion) - 1)
+        return s.line.number
+
+    # -- stopping --------------------------------------------------------------------------
+    def _abort(self, stop: _Stop) -> None:
+        notes = []
+        if stop.kind == "cancel":
+            try:
+                notes.append(self._cancel_sequence())
+            except LinkLost:
+                notes.append("the printer could not be reached to stop it")
+        if self.journal:
+            self.journal.event(stop.kind if stop.kind in ("cancel", "lost") else "stop",
+                               reason=stop.reason, line=stop.line)
+        where = f"lines up to {self._complete} are complete"
+        if self.journal:
+            where += f"; journal {self.journal.path.name}"
+        text = "; ".join([stop.reason] + notes + [where])
+        raise SendStopped(text, self.result(False, stop.reason), file=self.program.path,
+                          line=stop.line, cancelled=stop.kind == "cancel") from None
+
+    def _cancel_sequence(self) -> str:
+        """Ctrl-C on a printer: break any heating wait, quick-stop, heaters and fan off."""
+        for text in ("M108", "M410", "M104 S0", "M140 S0", "M107"):
+            self._write(marlin_frame(self.next_n, text))
+            self.next_n += 1
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            if self.link.get(0.05) is None:
+                continue
+        return "quick stop (M410), heaters off (M104 S0, M140 S0), fan off sent"

@@ -1,0 +1,94 @@
+"""Restarting a job in the middle: the moves that make it safe to pick up at a given line.
+
+A mill restarted cold at line k would plunge wherever the tool happens to be, in whatever units
+and offsets the controller woke up with. So first restore the modal state the file had set by
+then (units, distance mode, work offset, plane, feed mode, spindle, coolant, feed), retract to
+a safe Z, travel in XY to where line k starts, and only then plunge. Re-running a few lines
+that had in fact been cut costs air; skipping one would leave material, hence the back-off.
+"""
+
+from __future__ import annotations
+
+from ..errors import StiacciatoError
+from .gcode import Line, ModalState, Program, modal_state_at
+
+SPINUP_S = 3.0
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.4f}".rstrip("0").rstrip(".") or "0"
+
+
+def cnc_preamble(program: Program, after_line: int, safe_z_mm: float,
+                 plunge_mm_min: float | None = None) -> list[Line]:
+    """GRBL restart moves to continue after file line `after_line` (lines numbered 0)."""
+    st = modal_state_at(program, after_line)
+    if st.unsafe:
+        raise StiacciatoError(f"cannot resume safely: {st.unsafe} (a restart cannot recompute "
+                              "that offset)", file=program.path, line=after_line)
+    x, y, z = st.pos
+    if after_line > 0 and (x is None or y is None):
+        raise StiacciatoError("cannot resume: the tool's X/Y at this line is not known from the "
+                              "file", file=program.path, line=after_line)
+    inch = st.units == "G20"
+    safe = safe_z_mm / 25.4 if inch else safe_z_mm
+    out = [f"{st.units}G90{st.wcs}{st.plane}{st.feed_mode}", f"G0Z{_fmt(safe)}"]
+    if st.spindle in ("M3", "M4"):
+        s = f"S{_fmt(st.spindle_speed)}" if st.spindle_speed is not None else ""
+        out += [f"{st.spindle}{s}", f"G4P{_fmt(SPINUP_S)}"]
+    if st.coolant in ("M7", "M8"):
+        out.append(st.coolant)
+    if x is not None and y is not None:
+        out.append(f"G0X{_fmt(x)}Y{_fmt(y)}")
+    feed = st.feed
+    if z is not None and z < safe:
+        plunge = plunge_mm_min if plunge_mm_min is not None else feed
+        if plunge is None:
+            raise StiacciatoError("cannot resume: no feed rate set before this line",
+                                  file=program.path, line=after_line)
+        if inch and plunge_mm_min is not None:
+            plunge = plunge_mm_min / 25.4
+        out.append(f"G1Z{_fmt(z)}F{_fmt(plunge)}")
+    if feed is not None:
+        out.append(f"F{_fmt(feed)}")
+    if st.motion != "G1":
+        out.append(st.motion)
+    if st.distance == "G91":
+        out.append("G91")
+    return [Line(0, t) for t in out]
+
+
+def printer_preamble(program: Program, after_line: int, lift_mm: float = 2.0) -> list[Line]:
+    """Marlin restart moves: heat, restore E and modes, lift, travel, lower. No homing (it would
+    crash the nozzle into the print), so it assumes the printer kept its position."""
+    st: ModalState = modal_state_at(program, after_line)
+    x, y, z = st.pos
+    if x is None or y is None or z is None:
+        raise StiacciatoError("cannot resume the print: the nozzle position at this line is not "
+                              "known from the file", file=program.path, line=after_line)
+    out = []
+    if st.bed:
+        out.append(f"M140 S{_fmt(st.bed)}")
+    if st.hotend:
+        out.append(f"M104 S{_fmt(st.hotend)}")
+    if st.bed:
+        out.append(f"M190 S{_fmt(st.bed)}")
+    if st.hotend:
+        out.append(f"M109 S{_fmt(st.hotend)}")
+    out += ["G90", st.extruder_mode]
+    if st.extruder_mode == "M82":
+        out.append(f"G92 E{_fmt(st.e or 0.0)}")
+    if st.fan is not None:
+        out.append(f"M106 S{_fmt(st.fan)}" if st.fan > 0 else "M107")
+    out += ["G91", f"G1 Z{_fmt(lift_mm)} F600", "G90", f"G1 X{_fmt(x)} Y{_fmt(y)} F3000",
+            f"G1 Z{_fmt(z)} F600"]
+    if st.feed is not None:
+        out.append(f"G1 F{_fmt(st.feed)}")
+    if st.distance == "G91":
+        out.append("G91")
+    return [Line(0, t) for t in out]
+
+
+PRINTER_RESUME_WARNING = (
+    "resuming a print assumes the printer kept power and position (no reset, no homing); a "
+    "nozzle that cooled on the part leaves a blob and a weak layer — watch the first minutes")

@@ -1,0 +1,153 @@
+"""`send_file`: one call from a G-code file to a finished (or safely stopped) job.
+
+This is what the CLI's `send` command and `build --send` call. It never prints or exits: it
+returns a SendResult, or raises StiacciatoError (bad input) / SendStopped (the job stopped, with
+the journal saying where).
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from pathlib import Path
+from typing import Any
+
+from .. import profiles as _profiles
+from ..errors import StiacciatoError
+from . import gcode, journal as _journal, resume as _resume
+from .common import Cancel, ProgressFn, SendResult, SendStopped
+from .grbl import GrblStreamer
+from .link import Link, open_link, parse_sim
+from .marlin import MarlinStreamer
+
+PROTOCOLS = ("grbl", "marlin")
+DEFAULT_SAFE_Z_MM = 5.0
+
+
+def send_file(path: str | Path, port: str, protocol: str | None = None, baud: int | None = None,
+              profile: str | None = None, resume: bool = False, *, check: bool = False,
+              journal: str | Path | None | bool = None, dtr: bool | None = None,
+              rx_buffer: int | None = None, window: int = 1, printer_resume: bool = False,
+              safe_z_mm: float | None = None, cancel: Cancel | None = None,
+              on_progress: ProgressFn | None = None, handle_signals: bool = True,
+              mode: str = "count", options: dict[str, Any] | None = None) -> SendResult:
+    """Stream the G-code file at `path` to `port` and return how it went.
+
+    protocol/baud default from `profile`'s [serial] table (or from a sim:// port); `journal`
+    is a path, None for `<file>.journal` beside the G-code, or False for none. `resume` picks
+    up after the journal's last complete line (printers also need `printer_resume=True`).
+    `cancel` is the hook to stop from another thread; with `handle_signals` SIGINT/SIGTERM
+    trigger it too. `options` pass tuning (timeouts, poll rate) to the streamer.
+    """
+    prof = _profiles.load(profile) if profile else None
+    ser = prof.serial if prof is not None else None
+    if protocol is None:
+        protocol = ser.protocol if ser is not None else None
+    if protocol is None and port.startswith("sim://"):
+        protocol = parse_sim(port)[0]
+    if protocol is None:
+        raise StiacciatoError("which protocol? give --protocol grbl|marlin or a --profile with a "
+                              "[serial] table")
+    protocol = protocol.lower()
+    if protocol not in PROTOCOLS:
+        raise StiacciatoError(f"unknown protocol '{protocol}' (grbl or marlin)")
+    baud = baud or (ser.baud if ser is not None else 115200)
+    rx = rx_buffer or (ser.rx_buffer if ser is not None else 128)
+    dtr = dtr if dtr is not None else (ser.dtr if ser is not None else True)
+    if safe_z_mm is None:
+        safe_z_mm = prof.cnc.safe_z_mm if prof is not None and prof.cnc is not None else DEFAULT_SAFE_Z_MM
+
+    program = gcode.load(path, protocol)
+    jpath = None if journal is False else Path(journal) if journal else _journal.journal_path_for(path)
+
+    items = list(program.lines)
+    floor = 0
+    warnings: list[str] = []
+    if resume:
+        if jpath is None:
+            raise StiacciatoError("--resume needs the journal")
+        state = _journal.read(jpath)
+        if state.sha256 and state.sha256 != program.sha256:
+            raise StiacciatoError("the G-code changed since the journal was written; "
+                                  "resuming would skip the wrong lines", file=program.path)
+        if state.protocol and state.protocol != protocol:
+            raise StiacciatoError(f"the journal is for a {state.protocol} job, not {protocol}")
+        if state.finished:
+            raise StiacciatoError("the journal says this job completed; nothing to resume",
+                                  file=jpath)
+        floor = state.complete
+        if protocol == "marlin":
+            if not printer_resume:
+                raise StiacciatoError(
+                    "resuming a print is risky (the nozzle sat on the part, the printer may have "
+                    "lost position); if you accept that, add --i-know-printer-resume")
+            pre = _resume.printer_preamble(program, floor) if floor > 0 else []
+            warnings.append(_resume.PRINTER_RESUME_WARNING)
+        else:
+            tool = prof.cnc.tools[0] if prof is not None and prof.cnc is not None else None
+            pre = _resume.cnc_preamble(program, floor, safe_z_mm,
+                                       tool.plunge_mm_min if tool is not None else None) \
+                if floor > 0 else []
+        items = pre + program.lines[program.index_after(floor):]
+
+    cancel = cancel or Cancel()
+    restore = _install_signals(cancel) if handle_signals else None
+    link: Link | None = None
+    jr: _journal.Journal | None = None
+    try:
+        link = open_link(port, baud, dtr=dtr)
+        opts = dict(options or {})
+        if protocol == "grbl":
+            streamer: Any = GrblStreamer(link, program, rx_buffer=rx, mode=mode, cancel=cancel,
+                                         on_progress=on_progress, **opts)
+        else:
+            streamer = MarlinStreamer(link, program, window=window, cancel=cancel,
+                                      on_progress=on_progress, **opts)
+            if check:
+                warnings.append("Marlin has no check mode; --check was ignored")
+        streamer.warnings.extend(warnings)
+        streamer.handshake()
+        checked = False
+        if check and protocol == "grbl":
+            streamer.check()
+            checked = True
+        if jpath is not None:
+            jr = _journal.Journal(jpath)
+            jr.start(file=str(program.path), sha256=program.sha256, protocol=protocol,
+                     lines=len(program.lines), port=port, resume_from=floor or None)
+            streamer.journal = jr
+        result = streamer.run(items, floor=floor)
+        result.checked = checked
+        result.resumed_from = floor if resume else None
+        return result
+    except SendStopped as stop:
+        stop.result.resumed_from = floor if resume else None
+        raise
+    finally:
+        if jr is not None:
+            jr.close()
+        if link is not None:
+            link.close()
+        if restore is not None:
+            restore()
+
+
+def _install_signals(cancel: Cancel):
+    """Ctrl-C / SIGTERM stop the machine safely instead of killing the sender mid-line."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    old = {}
+
+    def handler(signum, frame):  # noqa: ARG001
+        cancel.cancel(f"interrupted ({signal.Signals(signum).name})")
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            old[sig] = signal.signal(sig, handler)
+        except (ValueError, OSError):
+            pass
+
+    def restore() -> None:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+    return restore
