@@ -29,9 +29,9 @@ def main() -> None:
 
 
 def _register() -> None:
-    from . import build, check, profiles
+    from . import build, check, profiles, send
 
-    for module in (build, check, profiles):
+    for module in (build, check, profiles, send):
         main.add_command(module.command)
 
 
