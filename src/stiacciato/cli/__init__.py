@@ -29,10 +29,11 @@ def main() -> None:
 
 
 def _register() -> None:
-    from . import build, check, profiles, send
+    from . import batch, build, check, gcode, profiles, send
 
-    for module in (build, check, profiles, send):
+    for module in (build, check, profiles, batch, send, gcode):
         main.add_command(module.command)
+    main.add_command(gcode.info_command)
 
 
 _register()

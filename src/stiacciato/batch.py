@@ -1,0 +1,157 @@
+"""Many jobs on a process pool: one job's failure never stops or corrupts another's.
+
+Each job builds in its own worker process through `pipeline.build`, which stages its outputs
+and publishes them only on success, so a failing or killed worker leaves that job's earlier
+outputs as they were and touches no other job.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import queue as queue_mod
+import threading
+import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .errors import StiacciatoError
+
+Event = Callable[[str, str, str], None]   # (job, stage or state, message)
+
+
+@dataclass(frozen=True)
+class JobOutcome:
+    job: str
+    status: str                    # built | up to date | failed | not run
+    ran: tuple[str, ...] = ()
+    skipped: tuple[str, ...] = ()
+    seconds: float = 0.0
+    error: str | None = None
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    outcomes: tuple[JobOutcome, ...]
+    workers: int
+    seconds: float
+    options: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def failed(self) -> tuple[JobOutcome, ...]:
+        return tuple(o for o in self.outcomes if o.status in ("failed", "not run"))
+
+    def as_json(self) -> dict[str, Any]:
+        counts: dict[str, int] = {}
+        for o in self.outcomes:
+            counts[o.status] = counts.get(o.status, 0) + 1
+        return {"workers": self.workers, "seconds": round(self.seconds, 3), "counts": counts,
+                "options": self.options, "jobs": [asdict(o) for o in self.outcomes]}
+
+
+def find_jobs(paths: Iterable[str | Path]) -> list[Path]:
+    """Job folders named directly, or found below the folders named (out/ and hidden skipped)."""
+    found: list[Path] = []
+    for p in map(Path, paths):
+        if not p.exists():
+            raise StiacciatoError("no such job or folder", file=p)
+        if p.is_file() and p.name == "job.toml":
+            p = p.parent
+        if (p / "job.toml").is_file():
+            found.append(p.resolve())
+            continue
+        hits = []
+        for dirpath, dirnames, filenames in os.walk(p):
+            dirnames[:] = sorted(d for d in dirnames if not d.startswith(".") and d != "out")
+            if "job.toml" in filenames:
+                hits.append(Path(dirpath).resolve())
+                dirnames[:] = []
+        if not hits:
+            raise StiacciatoError("holds no job folder (no job.toml below it)", file=p)
+        found.extend(hits)
+    unique = list(dict.fromkeys(found))
+    return unique
+
+
+def _build_one(job: str, until: str | None, profile: str | None, force: bool,
+               events: Any) -> JobOutcome:
+    from . import pipeline
+
+    t0 = time.perf_counter()
+
+    def progress(message: str, fraction: float | None = None) -> None:
+        if events is not None:
+            events.put((job, message, "" if fraction is None else f"{100 * fraction:.0f}%"))
+
+    try:
+        result = pipeline.build(job, until=until, profile=profile, force=force, progress=progress)
+    except StiacciatoError as err:
+        return JobOutcome(job, "failed", seconds=time.perf_counter() - t0, error=str(err))
+    except Exception as err:  # a bug, not the user's mistake: say what it was, keep the batch going
+        return JobOutcome(job, "failed", seconds=time.perf_counter() - t0,
+                          error=f"internal error: {type(err).__name__}: {err}")
+    status = "built" if result.ran else "up to date"
+    return JobOutcome(job, status, result.ran, result.skipped, time.perf_counter() - t0)
+
+
+def run(paths: Iterable[str | Path], *, workers: int | None = None, until: str | None = None,
+        profile: str | None = None, keep_going: bool = False, force: bool = False,
+        on_event: Event | None = None) -> BatchResult:
+    """Build every job found; without `keep_going`, start no new job after a failure."""
+    jobs = [str(j) for j in find_jobs(paths)]
+    workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
+    t0 = time.perf_counter()
+    notify = on_event or (lambda job, stage, message: None)
+    ctx = multiprocessing.get_context("forkserver")
+    manager = ctx.Manager()
+    events = manager.Queue()
+    stop = threading.Event()
+
+    def pump() -> None:
+        while not stop.is_set():
+            try:
+                job, stage, msg = events.get(timeout=0.1)
+            except queue_mod.Empty:
+                continue
+            except (EOFError, OSError):
+                return
+            notify(job, stage, msg)
+
+    listener = threading.Thread(target=pump, daemon=True)
+    listener.start()
+    outcomes: dict[str, JobOutcome] = {}
+    try:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            pending: dict[Future, str] = {}
+            todo = list(jobs)
+            failed = False
+            while todo or pending:
+                while todo and len(pending) < workers and not (failed and not keep_going):
+                    job = todo.pop(0)
+                    notify(job, "queued", "")
+                    pending[pool.submit(_build_one, job, until, profile, force, events)] = job
+                if not pending:
+                    break
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    job = pending.pop(fut)
+                    try:
+                        outcome = fut.result()
+                    except Exception as err:   # the worker died (killed, out of memory)
+                        outcome = JobOutcome(job, "failed", error=f"worker died: {err}")
+                    outcomes[job] = outcome
+                    failed = failed or outcome.status == "failed"
+                    notify(job, outcome.status, outcome.error or "")
+            for job in todo:
+                outcomes[job] = JobOutcome(job, "not run", error="not started after an earlier "
+                                           "failure (use --keep-going)")
+    finally:
+        stop.set()
+        listener.join(timeout=1)
+        manager.shutdown()
+    return BatchResult(tuple(outcomes[j] for j in jobs), workers, time.perf_counter() - t0,
+                       {"until": until, "profile": profile, "keep_going": keep_going,
+                        "force": force})

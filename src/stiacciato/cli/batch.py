@@ -1,0 +1,80 @@
+"""`stiacciato batch JOB_OR_FOLDER...`: many jobs in parallel, a live table, a summary."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import click
+
+from .. import batch
+from ..files import write_json
+
+
+@click.command("batch")
+@click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("-j", "--jobs", "workers", type=click.IntRange(min=1), default=None,
+              help="Worker processes (default: the cores).")
+@click.option("--until", type=str, default=None, help="Last stage to build.")
+@click.option("--profile", type=str, default=None, help="Machine profile for every job.")
+@click.option("--keep-going", is_flag=True, help="Go on building the others after a failure.")
+@click.option("--force", is_flag=True, help="Rebuild every stage, up to date or not.")
+@click.option("--json", "json_path", type=click.Path(path_type=Path), default=Path("batch.json"),
+              show_default=True, help="Where to record the outcome for scripts.")
+@click.option("--quiet", is_flag=True, help="No live table; the summary only.")
+def command(paths: tuple[Path, ...], workers: int | None, until: str | None, profile: str | None,
+            keep_going: bool, force: bool, json_path: Path, quiet: bool) -> None:
+    """Build every job found in PATHS on a process pool; rebuild only what changed."""
+    rows: dict[str, list[str]] = {}
+    started: dict[str, float] = {}
+    finished: set[str] = set()
+
+    def on_event(job: str, stage: str, message: str) -> None:
+        if job in finished:
+            return
+        if stage in ("built", "up to date", "failed"):
+            finished.add(job)
+        started.setdefault(job, time.monotonic())
+        rows[job] = [stage, message]
+        if not quiet and not sys.stderr.isatty():
+            click.echo(f"{Path(job).name}: {stage} {message}".rstrip(), err=True)
+
+    if quiet or not sys.stderr.isatty():
+        result = batch.run(paths, workers=workers, until=until, profile=profile,
+                           keep_going=keep_going, force=force, on_event=on_event)
+    else:
+        from rich.console import Console
+        from rich.live import Live
+        from rich.table import Table
+
+        def table() -> Table:
+            t = Table("job", "stage", "time", "result")
+            for job, (stage, msg) in rows.items():
+                secs = time.monotonic() - started[job]
+                done = stage in ("built", "up to date", "failed")
+                t.add_row(Path(job).name, "" if done else stage, f"{secs:.1f} s",
+                          stage if done else msg)
+            return t
+
+        with Live(table(), console=Console(stderr=True), refresh_per_second=4) as live:
+            def refresh(job: str, stage: str, message: str) -> None:
+                on_event(job, stage, message)
+                live.update(table())
+
+            result = batch.run(paths, workers=workers, until=until, profile=profile,
+                               keep_going=keep_going, force=force, on_event=refresh)
+    write_json(json_path, result.as_json())
+    built = [o for o in result.outcomes if o.status == "built"]
+    fresh = [o for o in result.outcomes if o.status == "up to date"]
+    click.echo(f"{len(result.outcomes)} jobs on {result.workers} workers in {result.seconds:.1f} s: "
+               f"{len(built)} built, {len(fresh)} up to date, {len(result.failed)} failed")
+    for o in built:
+        click.echo(f"  built       {o.job}  ({', '.join(o.ran)}; {o.seconds:.1f} s)")
+    for o in fresh:
+        click.echo(f"  up to date  {o.job}")
+    for o in result.failed:
+        click.echo(f"  {o.status:<11} {o.job}: {o.error}")
+    click.echo(f"  record: {json_path}")
+    if result.failed:
+        sys.exit(1)

@@ -1,0 +1,129 @@
+"""Batch runs: failures isolated, up-to-date jobs skipped, kills leave nothing half-written."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from stiacciato import batch, pipeline
+from stiacciato.cli import main
+from conftest import REPO, poly, write_job
+from test_heightmap import SHAPES, TOML
+
+
+@pytest.fixture
+def three(tmp_path):
+    root = tmp_path / "jobs"
+    for name in ("a", "b", "c"):
+        write_job(root / name, TOML, SHAPES)
+    # c is broken: its figure stands on a master that does not exist
+    (root / "c" / "job.toml").write_text(TOML.replace('[regions.figure]\ntype = "frontal"\non = "floor"',
+                                                      '[regions.figure]\ntype = "frontal"\non = "ghost"'))
+    return root
+
+
+def run_cli(*args):
+    return CliRunner().invoke(main, ["batch", *map(str, args)])
+
+
+def test_broken_job_does_not_stop_the_others(three, tmp_path):
+    record = tmp_path / "batch.json"
+    r = run_cli(three, "-j", "2", "--until", "heightmap", "--keep-going", "--json", record, "--quiet")
+    assert r.exit_code == 1, r.output
+    assert "2 built" in r.output and "1 failed" in r.output
+    assert "jobs/c" in r.output and "ghost" in r.output
+    data = json.loads(record.read_text())
+    status = {os.path.basename(j["job"]): j["status"] for j in data["jobs"]}
+    assert status == {"a": "built", "b": "built", "c": "failed"}
+    assert (three / "a" / "out" / "heightmap.npy").is_file()
+    assert not (three / "c" / "out" / "report.json").exists()
+
+
+def test_second_run_skips_everything_and_an_edit_rebuilds_one_job(tmp_path):
+    root = tmp_path / "jobs"
+    for name in ("a", "b"):
+        write_job(root / name, TOML, SHAPES)
+    first = batch.run([root], workers=2, until="heightmap")
+    assert [o.status for o in first.outcomes] == ["built", "built"]
+    second = batch.run([root], workers=2, until="heightmap")
+    assert [o.status for o in second.outcomes] == ["up to date", "up to date"]
+    # touch b's annotations: b alone rebuilds, from the heightmap
+    doc = json.loads((root / "b" / "regions.json").read_text())
+    doc["shapes"][5]["points"][1][1] = 310.0      # the figure's foot moves down
+    (root / "b" / "regions.json").write_text(json.dumps(doc))
+    third = batch.run([root], workers=2, until="heightmap")
+    by = {os.path.basename(o.job): o for o in third.outcomes}
+    assert by["a"].status == "up to date" and by["b"].status == "built"
+    assert by["b"].ran == ("heightmap",)
+    forced = batch.run([root / "a"], until="heightmap", force=True)
+    assert forced.outcomes[0].status == "built"
+
+
+def test_without_keep_going_no_new_job_starts_after_a_failure(three):
+    jobs = batch.find_jobs([three])
+    result = batch.run([jobs[2], jobs[0], jobs[1]], workers=1, until="heightmap")
+    assert [o.status for o in result.outcomes] == ["failed", "not run", "not run"]
+
+
+def test_missing_path_is_refused(tmp_path):
+    r = run_cli(tmp_path / "nowhere")
+    assert r.exit_code == 2 and "no such job" in r.stderr
+
+
+def test_killing_a_batch_leaves_no_half_written_outputs(tmp_path):
+    root = tmp_path / "jobs"
+    big = (3000, 2000)
+    shapes = [poly("floor", [[0, 701], [2999, 701], [2999, 1999], [0, 1999]]),
+              poly("man", [[1400, 1000], [1600, 1500]], "rectangle")]
+    toml = """image = "painting.png"
+[segmentation]
+labelme = "regions.json"
+[perspective]
+vanishing_point = [1500, 700]
+[regions.floor]
+main = true
+[regions.man]
+type = "frontal"
+on = "floor"
+"""
+    rng = np.random.default_rng(3)
+    img = rng.integers(0, 255, (big[1], big[0], 3), dtype=np.uint8)
+    for k in range(6):
+        write_job(root / f"j{k}", toml, shapes, size=big, image=img)
+    proc = subprocess.Popen([sys.executable, "-m", "stiacciato.cli", "batch", str(root), "-j", "2",
+                             "--until", "heightmap", "--quiet", "--json", str(tmp_path / "b.json")],
+                            cwd=REPO, start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # wait until some job has published and others are mid-build, then kill everything
+    deadline = time.time() + 120
+    while time.time() < deadline and not any((root / f"j{k}" / "out" / "report.json").exists()
+                                             for k in range(6)):
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    published = 0
+    for k in range(6):
+        out = root / f"j{k}" / "out"
+        visible = {p.name for p in out.iterdir() if not p.name.startswith(".")} if out.exists() else set()
+        if "report.json" in visible:
+            published += 1
+            rep = json.loads((out / "report.json").read_text())
+            listed = {f for fs in rep["outputs"].values() for f in fs} | {"report.json"}
+            assert visible == listed
+            g = np.load(out / "heightmap.npy")
+            assert g.shape == (2000, 3000)
+        else:
+            assert visible == set(), visible      # nothing half-written
+    assert published >= 1
+    # the next build cleans what the killed workers left in their hidden staging folders
+    for k in range(6):
+        pipeline.build(root / f"j{k}", until="heightmap")
+        assert not list((root / f"j{k}" / "out").glob(".build-*"))
