@@ -31,7 +31,7 @@ from typing import Any
 
 import cv2
 import numpy as np
-from scipy.special import betainc
+from scipy.stats import norm
 
 from ..errors import StiacciatoError
 
@@ -85,13 +85,15 @@ def _grey(image: np.ndarray) -> np.ndarray:
 
 
 def detect_segments(image: np.ndarray, *, work_side: int = WORK_SIDE,
-                    min_length: float | None = None) -> tuple[np.ndarray, float]:
+                    min_length: float | None = None, upsample: bool = False
+                    ) -> tuple[np.ndarray, float]:
     """LSD segments (N, 4) in the working copy's pixels, and that copy's scale (work / input)."""
     grey = _grey(image)
     h, w = grey.shape
-    scale = min(1.0, work_side / max(h, w))
-    if scale < 1.0:
-        grey = cv2.resize(grey, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA)
+    scale = work_side / max(h, w) if upsample else min(1.0, work_side / max(h, w))
+    if scale != 1.0:
+        grey = cv2.resize(grey, (round(w * scale), round(h * scale)),
+                          interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_CUBIC)
     lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD)
     lines = lsd.detect(grey)[0]
     if lines is None:
@@ -173,28 +175,59 @@ def _spread_score(seg: np.ndarray, cand: np.ndarray, support: np.ndarray,
     return np.sqrt(per_bin).sum(axis=1)
 
 
-def _log10_binomial_tail(k: int, n: int, p: float) -> float:
-    """log10 P(X >= k), X ~ Binomial(n, p); the regularised incomplete beta, no overflow."""
-    if k <= 0:
-        return 0.0
-    if k > n:
-        return -math.inf
-    tail = float(betainc(k, n - k + 1, p))
-    return math.log10(tail) if tail > 0 else -400.0
+def _log10_chance(mask: np.ndarray, tol: np.ndarray, length: np.ndarray) -> float:
+    """log10 of the chance that segments of random direction agree with one V as well.
+
+    Segment i (length L) agrees with a given V with probability p_i ~ 2 asin(tol / (L/2)) / pi:
+    high for short segments, tiny for long ones. The statistic is the inliers' summed surprise
+    sum(-log p_i); under the null it has mean sum(p_i w_i) and variance sum(p_i (1-p_i) w_i^2),
+    and its upper tail is taken as normal (many segments, none dominant).
+    """
+    p = np.clip(2.0 / np.pi * np.arcsin(np.clip(tol / (0.5 * length), 0.0, 1.0)), 1e-9, 1 - 1e-9)
+    w = -np.log(p)
+    mean = float(np.sum(p * w))
+    sd = float(np.sqrt(np.sum(p * (1 - p) * w * w)))
+    z = (float(w[mask].sum()) - mean) / max(sd, 1e-12)
+    return float(norm.logsf(z) / math.log(10.0))
 
 
 # ---------------------------------------------------------------------------------------------
 # the detector
 
 
-def _vanishing_points(seg: np.ndarray, tol: float, hypotheses: int, k_max: int,
-                      window: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """Up to k_max vanishing points (homogeneous, (K, 3)) and each segment's owner (-1: none).
+def _compete(seg: np.ndarray, vps: np.ndarray, tol: np.ndarray, rounds: int = 8
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Every segment goes to the V it fits best (within tol), every V is refitted to its own."""
+    vps = vps.copy()
+    for _ in range(rounds):
+        d = _endpoint_distance(seg, vps)                        # (K, N)
+        owner = np.where(d.min(axis=0) < tol, np.argmin(d, axis=0), -1)
+        for k in range(len(vps)):
+            m = owner == k
+            if m.sum() >= 2:
+                vps[k] = _refit(seg[m], 1.0 - (d[k, m] / tol[m]) ** 2, vps[k])
+    d = _endpoint_distance(seg, vps)
+    return vps, np.where(d.min(axis=0) < tol, np.argmin(d, axis=0), -1)
 
-    Greedy MSAC picks them one by one over the same hypotheses, each taking the segments it
-    explains away from the next; then they compete: every segment goes to the V it fits best,
-    every V is refitted to its segments, a few rounds. The vertical and lateral points of the
-    architecture thus claim their segments, which would otherwise pull the depth point aside.
+
+def _inside(v: np.ndarray, window: np.ndarray) -> np.ndarray:
+    """Which homogeneous points (H, 3) lie in the window |x| <= wx, |y| <= wy (conditioned)."""
+    w = np.where(np.abs(v[:, 2]) < 1e-12, np.nan, v[:, 2])
+    with np.errstate(invalid="ignore"):
+        return (np.abs(v[:, 0] / w) <= window[0]) & (np.abs(v[:, 1] / w) <= window[1])
+
+
+def _vanishing_points(seg: np.ndarray, tol: np.ndarray, hypotheses: int, k_max: int,
+                      window: np.ndarray, rng: np.random.Generator
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """The depth point and the others (homogeneous, (K, 3), depth first) and each segment's owner.
+
+    First the architecture's points anywhere (vertical, lateral, at infinity or not): greedy
+    MSAC over the same hypotheses, each pick taking the segments it explains away from the next,
+    then competition. Those far outside the frame keep their segments (a one-point perspective's
+    horizontals and verticals, which would otherwise agree with a spurious V on the horizon);
+    the depth point is then the in-frame hypothesis whose support fans out most
+    (`_spread_score`) over what is left, and all compete once more.
     """
     n = len(seg)
     length = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
@@ -208,36 +241,27 @@ def _vanishing_points(seg: np.ndarray, tol: float, hypotheses: int, k_max: int,
     cand = cand[np.all(np.isfinite(cand), axis=1)]
     support = np.clip(1.0 - (_endpoint_distance(seg, cand) / tol) ** 2, 0.0, None)
     support *= length[None, :]                                  # (H, N)
-    # first the best hypothesis in (or near) the frame, over all segments: the depth point of a
-    # single-point perspective; then the others, each over the segments still unexplained
-    p = cand[:, :2] / np.where(np.abs(cand[:, 2:]) < 1e-12, np.nan, cand[:, 2:])
-    inside = np.all(np.abs(p) <= window, axis=1)
+    inside = _inside(cand, window)
     if not inside.any():
         return np.zeros((0, 3)), np.full(n, -1)
-    idx = np.flatnonzero(inside)
-    score = _spread_score(seg, cand[idx], support[idx])
-    b = int(idx[np.argmax(score)])
-    vps = [cand[b]]
-    free = support[b] <= 0
-    for _ in range(k_max - 1):
+
+    free = np.ones(n, dtype=bool)
+    picks = []
+    for _ in range(k_max):
         score = support @ free
         b = int(np.argmax(score))
         if score[b] <= 0:
             break
-        vps.append(cand[b])
+        picks.append(cand[b])
         free &= support[b] <= 0
-    vps_a = np.array(vps)
-    owner = np.full(n, -1)
-    for _ in range(8):
-        d = _endpoint_distance(seg, vps_a)                      # (K, N)
-        owner = np.where(d.min(axis=0) < tol, np.argmin(d, axis=0), -1)
-        for k in range(len(vps_a)):
-            m = owner == k
-            if m.sum() >= 2:
-                vps_a[k] = _refit(seg[m], 1.0 - (d[k, m] / tol) ** 2, vps_a[k])
-    d = _endpoint_distance(seg, vps_a)
-    owner = np.where(d.min(axis=0) < tol, np.argmin(d, axis=0), -1)
-    return vps_a, owner
+    far, owner = _compete(seg, np.array(picks), tol)
+    out = ~_inside(far, window)
+    free = ~np.isin(owner, np.flatnonzero(out))
+
+    idx = np.flatnonzero(inside)
+    score = _spread_score(seg, cand[idx], support[idx] * free[None, :])
+    depth = cand[int(idx[np.argmax(score)])]
+    return _compete(seg, np.vstack([depth[None], far[out]]), tol)
 
 
 def detect(
@@ -245,12 +269,14 @@ def detect(
     *,
     margin: float = 0.5,
     tolerance: float = 1.5,
+    max_angle: float = 90.0,
     hypotheses: int = 3000,
-    vanishing_points: int = 4,
+    vanishing_points: int = 3,
     seed: int = 0,
     work_side: int = WORK_SIDE,
+    upsample: bool = False,
     min_directions: int = 5,
-    max_nfa: float = 1e-3,
+    max_nfa: float = 1.0,
 ) -> AutoVP:
     """The dominant vanishing point in or near the frame, or a StiacciatoError saying why not.
 
@@ -260,7 +286,7 @@ def detect(
     """
     t0 = time.perf_counter()
     h_in, w_in = image.shape[:2]
-    seg_px, scale = detect_segments(image, work_side=work_side)
+    seg_px, scale = detect_segments(image, work_side=work_side, upsample=upsample)
     n = len(seg_px)
     if n < 4:
         raise StiacciatoError(f"no vanishing point: only {n} straight segments in the picture "
@@ -269,36 +295,25 @@ def detect(
     f = 0.5 * max(h, w)
     centre = np.array([0.5 * (w - 1), 0.5 * (h - 1)])
     seg = (seg_px - np.tile(centre, 2)) / f
-    tol = tolerance / f
+    half = 0.5 * np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
+    tol = np.minimum(tolerance / f, half * math.sin(math.radians(max_angle)))
     rng = np.random.default_rng(seed)
     lim = np.array([(0.5 + margin) * w / f, (0.5 + margin) * h / f])
     vps, owner = _vanishing_points(seg, tol, hypotheses, vanishing_points, lim, rng)
 
-    # the one in (or near) the frame with the most support is the picture's V
-    length = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
-    best, best_len = -1, 0.0
-    for k, vh in enumerate(vps):
-        if abs(vh[2]) < 1e-12:
-            continue
-        p = vh[:2] / vh[2]
-        if np.all(np.abs(p) <= lim):
-            s = float(length[owner == k].sum())
-            if s > best_len:
-                best, best_len = k, s
-    if best < 0:
+    if len(vps) == 0 or not _inside(vps[:1], lim)[0]:
         raise StiacciatoError("no vanishing point in or near the frame: the picture's lines are "
                               "parallel or converge far outside it (draw perspective lines or give "
                               "vanishing_point)")
+    length = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
+    best = 0
     v = vps[best][:2] / vps[best][2]
     mask = owner == best
     inl = int(mask.sum())
 
-    # is this converging lines, or chance? distinct directions, then the a-contrario count
+    # is this converging lines, or chance? distinct directions, then the a-contrario test
     dirs = _directions(seg[mask], v, 1.0) if inl else 0
-    # a segment of random direction and length L agrees with a given V with probability
-    # ~ 2 asin(tol / (L/2)) / pi; the mean over the segments is the null hypothesis' p
-    p = float(np.mean(2.0 / np.pi * np.arcsin(np.clip(tol / (0.5 * length), 0.0, 1.0))))
-    log_nfa = math.log10(hypotheses) + _log10_binomial_tail(inl, n, p)
+    log_nfa = math.log10(hypotheses) + _log10_chance(mask, tol, length)
     nfa = 10.0 ** max(log_nfa, -300.0)
     seconds = time.perf_counter() - t0
     if dirs < min_directions or nfa > max_nfa:

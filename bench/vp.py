@@ -1,0 +1,92 @@
+"""Automatic vanishing point against the York Urban sample and the Perugino estimate (issue 7).
+
+    .venv/bin/python bench/vp.py [--data ../shared/vp-benchmark] [--json out.json] [--figures DIR]
+
+Per image: error in pixels to the nearest in-frame ground-truth V, seconds. Then the median,
+the 90th percentile, the share within 10 px and the mean seconds per image; goal median <= 5 px
+and 90 % within 10 px. Then Perugino's *Delivery of the Keys* against the teacher's (399.7, 164.1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+
+from stiacciato.errors import StiacciatoError  # noqa: E402
+from stiacciato.files import read_image, write_image  # noqa: E402
+from stiacciato.scene import autovp  # noqa: E402
+
+SHARED = ROOT.parent / "shared"
+PERUGINO = SHARED / "paintings" / "perugino-delivery-of-the-keys.jpg"
+PERUGINO_V = (399.7, 164.1)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=SHARED / "vp-benchmark")
+    ap.add_argument("--json", type=Path, default=None, help="write the figures here")
+    ap.add_argument("--figures", type=Path, default=None, help="write each vp.png here")
+    args = ap.parse_args()
+
+    truth = json.loads((args.data / "ground-truth.json").read_text())["images"]
+    rows = []
+    for name in sorted(truth):
+        image = read_image(args.data / f"{name}.jpg")
+        gts = np.asarray(truth[name]["in_frame_vps"], dtype=float)
+        try:
+            r = autovp.detect(image)
+        except StiacciatoError as err:
+            rows.append({"image": name, "error_px": float("inf"), "seconds": None,
+                         "refused": str(err)})
+            print(f"{name:10s}  refused: {err}")
+            continue
+        err = float(np.min(np.hypot(*(gts - np.asarray(r.point)).T)))
+        rows.append({"image": name, "error_px": err, "seconds": r.seconds, "point": r.point,
+                     "inliers": r.inliers, "confidence": r.confidence})
+        print(f"{name:10s}  error {err:8.2f} px  V ({r.point[0]:7.1f}, {r.point[1]:7.1f})  "
+              f"{r.inliers:4d} inliers  conf {r.confidence:.3f}  {r.seconds:.2f} s")
+        if args.figures:
+            write_image(args.figures / f"{name}.vp.png", autovp.draw(image, r, other=tuple(gts[0])))
+
+    errors = np.array([row["error_px"] for row in rows])
+    secs = np.array([row["seconds"] for row in rows if row["seconds"] is not None])
+    summary = {
+        "images": len(rows),
+        "median_px": float(np.median(errors)),
+        "p90_px": float(np.percentile(errors, 90, method="higher")),
+        "refused": int(np.sum(~np.isfinite(errors))),
+        "within_10px": float(np.mean(errors <= 10.0)),
+        "seconds_per_image": float(secs.mean()) if secs.size else None,
+    }
+    print(f"\nYork Urban sample, {summary['images']} images: median {summary['median_px']:.2f} px, "
+          f"90th percentile {summary['p90_px']:.2f} px, within 10 px "
+          f"{100 * summary['within_10px']:.0f} %, {summary['refused']} refused, "
+          f"{summary['seconds_per_image']:.2f} s/image")
+
+    if PERUGINO.is_file():
+        try:
+            r = autovp.detect(read_image(PERUGINO))
+        except StiacciatoError as err:
+            print(f"Perugino, Delivery of the Keys: refused: {err}")
+            r = None
+    if PERUGINO.is_file() and r is not None:
+        e = float(np.hypot(r.point[0] - PERUGINO_V[0], r.point[1] - PERUGINO_V[1]))
+        summary["perugino"] = {"point": r.point, "error_px": e, "inliers": r.inliers,
+                               "confidence": r.confidence, "seconds": r.seconds}
+        print(f"Perugino, Delivery of the Keys: V ({r.point[0]:.1f}, {r.point[1]:.1f}), "
+              f"{e:.2f} px from the teacher's ({PERUGINO_V[0]}, {PERUGINO_V[1]}), "
+              f"{r.inliers} inliers, {r.seconds:.2f} s")
+    if args.json:
+        args.json.write_text(json.dumps({"summary": summary, "images": rows}, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
