@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from collections.abc import Sequence
 from typing import Any
 
 import cv2
@@ -384,3 +385,52 @@ def draw(image: np.ndarray, result: AutoVP, *, other: tuple[float, float] | None
     cv2.putText(canvas, label, (10, 10 + 22 * thick), cv2.FONT_HERSHEY_SIMPLEX, 0.6 * thick,
                 (0, 0, 0), thick + 1, cv2.LINE_AA)
     return canvas
+
+
+# ---------------------------------------------------------------------------------------------
+# the build's use of it
+
+
+def for_job(
+    image: np.ndarray,
+    lines: Sequence[Any],
+    point: tuple[float, float] | None,
+    auto: bool,
+    *,
+    disagree_px: float = DISAGREE_PX,
+) -> tuple[tuple[float, float] | None, dict[str, Any], np.ndarray | None]:
+    """The scene stage's hook: (V to use or None, report keys, vp.png picture or None).
+
+    `point` is the V the job gives (its `vanishing_point`, or the least-squares V of its lines).
+    With `auto` or nothing given, the detected V is the one to use and the report warns that it
+    was guessed from the picture; a refusal then is the build's error. Otherwise the detector
+    only checks the annotation: it warns when the two differ by more than `disagree_px`, and a
+    refusal is a note, never an error (the annotation stands).
+    """
+    use = auto or point is None
+    try:
+        found = detect(image)
+    except StiacciatoError as err:
+        if use and point is None:
+            raise
+        return None, {"detected": None, "warnings": [f"automatic vanishing point: {err}"]}, None
+    section: dict[str, Any] = {"detected": found.as_dict()}
+    warnings: list[str] = []
+    x, y = found.point
+    if use:
+        section["source"] = "detected"
+        why = "auto = true" if auto else "the job gives no lines and no vanishing_point"
+        warnings.append(f"vanishing point ({x:.1f}, {y:.1f}) detected automatically ({why}): "
+                        f"{found.inliers} converging segments, confidence {found.confidence:.2f}; "
+                        "check out/vp.png")
+    if point is not None:
+        gap = float(math.hypot(x - point[0], y - point[1]))
+        section["disagreement_px"] = round(gap, 2)
+        if gap > disagree_px:
+            what = "the annotated" if lines else "the given"
+            warnings.append(f"{what} vanishing point ({point[0]:.1f}, {point[1]:.1f}) and the "
+                            f"detected one ({x:.1f}, {y:.1f}) differ by {gap:.1f} px "
+                            f"(more than {disagree_px:g}); check out/vp.png")
+    section["warnings"] = warnings
+    picture = draw(image, found, other=point if point is not None else None)
+    return (found.point if use else None), section, picture

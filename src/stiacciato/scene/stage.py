@@ -38,7 +38,7 @@ def resolve_vanishing_point(job: Job) -> tuple[Point, dict[str, Any], np.ndarray
     if autovp is not None and hasattr(autovp, "for_job"):
         detected, extra, picture = autovp.for_job(job.image, job.lines, given, cfg.auto_vanishing)
         section.update(extra)
-        if given is None and detected is not None:
+        if detected is not None:  # for_job returns a V only where it is the one to use
             given = detected
     if given is None:
         raise StiacciatoError("no vanishing point: give [perspective] lines (two or more), "

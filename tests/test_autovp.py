@@ -1,0 +1,114 @@
+"""Automatic vanishing point (issue 7): found on a rendered perspective, refused without one."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from stiacciato.errors import StiacciatoError
+from stiacciato.scene import autovp
+
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+V = (331.3, 207.8)
+
+
+def perspective(v=V, size=(640, 480), seed=3) -> np.ndarray:
+    """One-point perspective as a painter's floor and walls: wedges of alternating tone meeting at
+    V (their borders are the orthogonals), a plain back wall around V, floor courses and door
+    jambs (horizontals and verticals, whose own vanishing points are at infinity), and grain."""
+    w, h = size
+    rng = np.random.default_rng(seed)
+    img = np.full((h, w), 150, np.uint8)
+    vx, vy = v
+    f = 16                                                  # fillPoly with 4 fractional bits
+    angles = np.radians(np.arange(7.0, 360.0, 360.0 / 26) + rng.uniform(-3, 3, 26))
+    far = 2000.0
+    for k in range(len(angles)):
+        a0, a1 = angles[k], angles[(k + 1) % len(angles)]
+        poly = np.array([[vx, vy], [vx + far * np.cos(a0), vy + far * np.sin(a0)],
+                         [vx + far * np.cos(a1), vy + far * np.sin(a1)]])
+        cv2.fillPoly(img, [np.round(poly * f).astype(np.int32)], 90 if k % 2 else 200,
+                     cv2.LINE_AA, 4)
+    x0, x1, y0, y1 = vx - 70, vx + 90, vy - 60, vy + 50     # the back wall hides V itself
+    cv2.rectangle(img, (int(x0), int(y0)), (int(x1), int(y1)), 120, -1)
+    for y in (y1 + 60, y1 + 130):                           # floor courses
+        cv2.rectangle(img, (0, int(y)), (w, int(y) + 6), 60, -1)
+    for x in (x0 - 120, x1 + 140):                          # door jambs
+        cv2.rectangle(img, (int(x), int(y0 - 40)), (int(x) + 8, int(y1 + 30)), 70, -1)
+    img = img.astype(np.float32) + rng.normal(0, 4, img.shape)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def test_synthetic_perspective_within_one_pixel():
+    found = autovp.detect(perspective())
+    assert np.hypot(found.point[0] - V[0], found.point[1] - V[1]) <= 1.0
+    assert found.inliers >= 20 and found.confidence > 0.9
+    assert found.inlier_mask.shape == (len(found.segments),)
+
+
+def test_deterministic_and_scale_independent():
+    img = perspective(seed=5)
+    a, b = autovp.detect(img), autovp.detect(img)
+    assert a.point == b.point and a.inliers == b.inliers
+    big = cv2.resize(img, None, fx=3, fy=3, interpolation=cv2.INTER_CUBIC)
+    c = autovp.detect(big, work_side=800)
+    assert np.hypot(c.point[0] / 3 - V[0], c.point[1] / 3 - V[1]) <= 1.5
+
+
+@pytest.mark.parametrize("kind", ["grid", "noise", "blank", "blur"])
+def test_no_converging_lines_is_refused(kind):
+    rng = np.random.default_rng(1)
+    if kind == "grid":
+        img = np.full((480, 640), 200, np.uint8)
+        for y in range(20, 480, 30):
+            cv2.line(img, (10, y), (630, y), 0, 2)
+        for x in range(20, 640, 40):
+            cv2.line(img, (x, 10), (x, 470), 0, 2)
+    elif kind == "noise":
+        img = (rng.random((480, 640)) * 255).astype(np.uint8)
+    elif kind == "blur":
+        img = cv2.GaussianBlur((rng.random((480, 640)) * 255).astype(np.uint8), (0, 0), 3)
+        img = cv2.normalize(img, None, 0, 255, cv2.NORM_MINMAX)
+    else:
+        img = np.full((480, 640, 3), 128, np.uint8)
+    with pytest.raises(StiacciatoError, match="no vanishing point"):
+        autovp.detect(img)
+
+
+def test_draw_covers_v_outside_the_frame():
+    img = perspective()
+    found = autovp.detect(img)
+    pic = autovp.draw(img, found, other=(700.0, -40.0))
+    assert pic.ndim == 3 and pic.shape[1] > 640 and pic.shape[0] > 480
+
+
+def test_for_job_modes():
+    img = perspective()
+    v, section, pic = autovp.for_job(img, (), None, False)            # nothing given: detected
+    assert v is not None and section["source"] == "detected" and section["warnings"]
+    assert pic is not None
+    v, section, _ = autovp.for_job(img, ((1, 2), (3, 4)), (V[0] + 0.5, V[1]), False)
+    assert v is None and section["disagreement_px"] < 2 and not section["warnings"]
+    v, section, _ = autovp.for_job(img, ((1, 2), (3, 4)), (V[0] + 40, V[1]), False)
+    assert v is None and "differ by" in section["warnings"][0]
+    v, section, _ = autovp.for_job(img, (), (V[0] + 40, V[1]), True)   # auto wins over a point
+    assert v is not None and abs(v[0] - V[0]) < 1
+    blank = np.full((100, 100), 9, np.uint8)
+    with pytest.raises(StiacciatoError):
+        autovp.for_job(blank, (), None, True)
+    v, section, pic = autovp.for_job(blank, (), (5.0, 5.0), False)    # annotation stands
+    assert v is None and pic is None and "automatic vanishing point" in section["warnings"][0]
+
+
+def test_york_sample_image():
+    data = SHARED / "vp-benchmark"
+    if not (data / "ground-truth.json").is_file():
+        pytest.skip(f"{data} not present (the York Urban sample lives outside the repository)")
+    truth = json.loads((data / "ground-truth.json").read_text())["images"]["P1040839"]
+    found = autovp.detect(cv2.imread(str(data / "P1040839.jpg")))
+    gt = np.asarray(truth["in_frame_vps"])
+    assert np.min(np.hypot(*(gt - found.point).T)) < 10
