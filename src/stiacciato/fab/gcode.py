@@ -34,48 +34,72 @@ _MWORD = re.compile(r"M\s*([-+]?\d+(?:\.\d+)?)")
 
 
 def simplify(z: np.ndarray, tol: float, keep: np.ndarray | None = None) -> np.ndarray:
-    """Douglas–Peucker on many scan lines at once: which samples to keep, within `tol` in z.
+    """Douglas–Peucker on many scan lines (rows of `z`, evenly spaced x): which samples to keep.
 
-    `z` is (lines, n) over evenly spaced x; the result keeps both ends of every line (and any
-    sample `keep` forces) and guarantees every dropped sample lies within `tol` of the chord
-    between its kept neighbours. All lines split in parallel: each round splits every segment
-    still out of tolerance at its worst sample, so the rounds equal the recursion depth of the
-    classic algorithm, each a handful of numpy passes.
+    Keeps both ends of every line and any sample `keep` forces; every dropped sample lies
+    within `tol` (in z) of the chord between its kept neighbours.
     """
-    z = np.ascontiguousarray(z, dtype=np.float32)
+    z = np.asarray(z, dtype=np.float32)
     lines, n = z.shape
-    out = np.zeros((lines, n), dtype=bool) if keep is None else keep.astype(bool, copy=True)
-    if n == 0:
+    force = np.zeros((lines, n), dtype=bool) if keep is None else keep.astype(bool, copy=True)
+    if n:
+        force[:, 0] = force[:, -1] = True
+    x = np.broadcast_to(np.arange(n, dtype=np.float32), (lines, n))
+    return simplify_flat(x.ravel(), z.ravel(), force.ravel(), tol).reshape(lines, n)
+
+
+def simplify_flat(x: np.ndarray, z: np.ndarray, keep: np.ndarray, tol: float) -> np.ndarray:
+    """Douglas–Peucker over a flat sequence of polylines z(x), split at the forced `keep`s.
+
+    Every line's first and last sample must be forced. Several samples may share one x (a
+    vertical move): a sample between two kept ones at the same x is within tolerance when it
+    lies on that vertical segment. All segments split in parallel: each round splits every
+    segment still out of tolerance at its worst sample, so the rounds equal the recursion depth
+    of the classic algorithm, each a handful of numpy passes over the samples still open.
+    """
+    x = np.asarray(x, dtype=np.float32)
+    z = np.asarray(z, dtype=np.float32)
+    out = np.asarray(keep, dtype=bool).copy()
+    m = len(z)
+    if m == 0:
         return out
-    out[:, 0] = out[:, -1] = True
-    if n <= 2:
-        return out
-    idx = np.arange(n, dtype=np.int32)
-    active = np.arange(lines)
-    while active.size:
-        zz, kk = z[active], out[active]
-        prev = np.where(kk, idx, 0)
-        np.maximum.accumulate(prev, axis=1, out=prev)
-        nxt = np.where(kk, idx, n - 1)[:, ::-1]
-        nxt = np.minimum.accumulate(nxt, axis=1)[:, ::-1]
-        zp = np.take_along_axis(zz, prev, 1)
-        zn = np.take_along_axis(zz, nxt, 1)
-        span = np.maximum(nxt - prev, 1).astype(np.float32)
-        err = np.abs(zz - (zp + (zn - zp) * ((idx - prev) / span)))
-        err[kk] = 0.0
-        flat = err.ravel()
-        kflat = kk.ravel()
-        starts = np.flatnonzero(kflat)
-        seg = np.cumsum(kflat) - 1
-        segmax = np.maximum.reduceat(flat, starts)
-        cand = np.flatnonzero((flat > tol) & (flat == segmax[seg]))
-        if not cand.size:
+    out[0] = out[-1] = True
+    idx = np.arange(m, dtype=np.int64)
+    # work only on the stretches between kept samples that are still out of tolerance
+    lo = np.flatnonzero(out)
+    seg_lo, seg_hi = lo[:-1], lo[1:]
+    open_ = seg_hi - seg_lo > 1
+    seg_lo, seg_hi = seg_lo[open_], seg_hi[open_]
+    while seg_lo.size:
+        lens = seg_hi - seg_lo - 1                       # interior samples per segment
+        total = int(lens.sum())
+        sid = np.repeat(np.arange(seg_lo.size), lens)
+        pos = idx[:total] - np.repeat(np.cumsum(lens) - lens, lens) + seg_lo[sid] + 1
+        a, b = seg_lo[sid], seg_hi[sid]
+        xa, xb, za, zb = x[a], x[b], z[a], z[b]
+        zi, xi = z[pos], x[pos]
+        dx = xb - xa
+        flat = dx == 0
+        frac = np.where(flat, 0.0, (xi - xa) / np.where(flat, 1.0, dx))
+        err = np.abs(zi - (za + (zb - za) * frac))
+        if flat.any():
+            vert = np.maximum(np.minimum(za, zb) - zi, zi - np.maximum(za, zb)).clip(min=0)
+            err = np.where(flat, vert, err)
+        starts = np.cumsum(lens) - lens
+        segmax = np.maximum.reduceat(err, starts)
+        bad = segmax > tol
+        if not bad.any():
             break
-        _, first = np.unique(seg[cand], return_index=True)
-        pick = cand[first]
-        r, c = np.divmod(pick, n)
-        out[active[r], c] = True
-        active = active[np.unique(r)]
+        hit = np.flatnonzero((err == segmax[sid]) & bad[sid])
+        _, first = np.unique(sid[hit], return_index=True)
+        split = pos[hit[first]]
+        out[split] = True
+        bs = np.flatnonzero(bad)
+        new_lo = np.concatenate([seg_lo[bs], split])
+        new_hi = np.concatenate([split, seg_hi[bs]])
+        keep_open = new_hi - new_lo > 1
+        order = np.argsort(new_lo[keep_open], kind="stable")
+        seg_lo, seg_hi = new_lo[keep_open][order], new_hi[keep_open][order]
     return out
 
 

@@ -21,7 +21,7 @@ import numpy as np
 from ..errors import StiacciatoError
 from ..profiles import Cnc, Tool
 from ..relief.model import Relief
-from .gcode import simplify
+from .gcode import simplify_flat
 from .model import Pass, Toolpath
 from .tools import compensate
 
@@ -150,19 +150,20 @@ def _finish(tip: np.ndarray, tool: Tool, mm: float, stepover: float, direction: 
     grid = tip if direction == "x" else tip.T          # lines are the rows of `grid`
     step_px = max(1, int(np.floor(stepover / mm + 1e-9)))
     lines = _scan_lines(grid.shape[0], step_px)
-    zl = _along(grid[lines])
-    keep = simplify(zl, tol)
-    n = grid.shape[1]
-    xs_all = np.arange(n)
+    zl = grid[lines]
+    samples = _Samples(zl, tol)
+    keep = simplify_flat(samples.x, samples.z, samples.force(None), tol)
     chunks: list[np.ndarray] = []
     for k, li in enumerate(lines):
-        cols_k = xs_all[keep[k]]
+        lo, hi = samples.line_range(k)
+        sel = np.flatnonzero(keep[lo:hi]) + lo
         if k % 2:
-            cols_k = cols_k[::-1]
-        zk = zl[k, cols_k]
-        line_pts = np.stack([cols_k, np.full(len(cols_k), li), zk], axis=1).astype(np.float64)
+            sel = sel[::-1]
+        cols_k = samples.x[sel].astype(np.float64)
+        line_pts = np.stack([cols_k, np.full(len(sel), li, dtype=np.float64),
+                             samples.z[sel].astype(np.float64)], axis=1)
         if k + 1 < len(lines):
-            edge = cols_k[-1]
+            edge = int(cols_k[-1])
             nxt = lines[k + 1]
             z_link = float(grid[li: nxt + 1, edge].max())
             link = np.array([[edge, li, z_link], [edge, nxt, z_link]], dtype=np.float64)
@@ -170,8 +171,7 @@ def _finish(tip: np.ndarray, tool: Tool, mm: float, stepover: float, direction: 
         chunks.append(line_pts)
     pts = np.vstack(chunks)
     a, b = (pts[:, 0], pts[:, 1]) if direction == "x" else (pts[:, 1], pts[:, 0])
-    run = _to_work(a, b, pts[:, 2], rows, mm)
-    run = _dedupe(run)
+    run = _dedupe(_to_work(a, b, pts[:, 2], rows, mm))
     return Pass(tool=tool, role="finish", direction=direction, runs=(run,),
                 stepover_mm=step_px * mm)
 
@@ -181,7 +181,7 @@ def _rough(tip: np.ndarray, tool: Tool, mm: float, allowance: float, tol: float)
     rows, cols = tip.shape
     step_px = max(1, int(np.floor(tool.stepover_mm / mm + 1e-9)))
     lines = _scan_lines(rows, step_px)
-    tl = _along(tip[lines])
+    tl = tip[lines]
     bottom = float(tl.min())
     levels: list[float] = []
     k = 1
@@ -197,42 +197,77 @@ def _rough(tip: np.ndarray, tool: Tool, mm: float, allowance: float, tol: float)
     prev_level = 0.0
     for lv in levels:
         zl = np.maximum(tl, np.float32(lv))
-        cut = tl < np.float32(prev_level) - 1e-6
-        cut = _close_gaps(cut, gap_px)
+        cut = _close_gaps(tl < np.float32(prev_level) - 1e-6, gap_px)
+        prev_level = lv
+        if not cut.any():
+            continue
         pad = np.zeros((cut.shape[0], 1), dtype=bool)
         edges = np.diff(np.hstack([pad, cut, pad]).astype(np.int8), axis=1)
-        force = np.zeros_like(cut)
         r0, c0 = np.nonzero(edges == 1)
-        r1, c1 = np.nonzero(edges == -1)      # run is [c0, c1)
-        force[r0, c0] = True
-        force[r1, c1 - 1] = True
-        keep = simplify(zl, dp_tol, force)
-        order = np.lexsort((c0, r0))
-        r0, c0, c1 = r0[order], c0[order], c1[np.lexsort((c1, r1))]
-        for r, a, b in zip(r0, c0, c1):
-            cs = np.flatnonzero(keep[r, a:b]) + a
+        r1, c1 = np.nonzero(edges == -1)      # each run is [c0, c1) on line r0 (same order)
+        samples = _Samples(zl, dp_tol)
+        s0, s1 = samples.pixel_first(r0, c0), samples.pixel_last(r1, c1 - 1)
+        keep = simplify_flat(samples.x, samples.z, samples.force(np.concatenate([s0, s1])),
+                             dp_tol)
+        per_line: dict[int, list[np.ndarray]] = {}
+        for r, a, b in zip(r0, s0, s1):
+            sel = np.flatnonzero(keep[a: b + 1]) + a
             if r % 2:
-                cs = cs[::-1]
-            pts = _to_work(cs.astype(np.float64), np.full(len(cs), lines[r], dtype=np.float64),
-                           zl[r, cs].astype(np.float64), rows, mm)
-            runs.append(pts)
-        prev_level = lv
-    # zigzag order within a level: rows ascending already; reverse runs on odd rows
+                sel = sel[::-1]
+            pts = _to_work(samples.x[sel].astype(np.float64),
+                           np.full(len(sel), lines[r], dtype=np.float64),
+                           samples.z[sel].astype(np.float64), rows, mm)
+            per_line.setdefault(int(r), []).append(_dedupe(pts))
+        for r in sorted(per_line):            # zigzag: odd lines run right to left
+            runs += per_line[r][::-1] if r % 2 else per_line[r]
     return Pass(tool=tool, role="rough", direction="x", runs=tuple(runs),
                 stepover_mm=step_px * mm, levels_mm=tuple(round(v, 3) for v in levels))
 
 
-def _along(lines: np.ndarray) -> np.ndarray:
-    """Each sample raised to the highest of itself and its neighbours along the line.
+class _Samples:
+    """Scan lines as a flat sample sequence, with vertical moves at steep steps.
 
     The compensation is exact at pixels; a straight move between two pixels whose tip heights
-    differ a lot (down a cliff) would cut the corner between them. Raising both ends of every
-    pixel-to-pixel move to the higher of the two keeps the whole move above both.
+    differ by more than `steep` (the tool's flank against a wall) would cut the corner between
+    them. So such a step becomes a vertical move at the lower pixel plus a level move: climbing,
+    rise first then move over; falling, move over first then descend. Each pixel j thus has up
+    to three samples at x = j: arriving height, its own tip, leaving height.
     """
-    import cv2
 
-    return cv2.dilate(np.ascontiguousarray(lines, dtype=np.float32), np.ones((1, 3), np.uint8),
-                      borderType=cv2.BORDER_REPLICATE)
+    def __init__(self, t: np.ndarray, steep: float) -> None:
+        t = np.ascontiguousarray(t, dtype=np.float32)
+        n_lines, n = t.shape
+        z_in, z_out = t.copy(), t.copy()
+        d = t[:, 1:] - t[:, :-1]
+        z_out[:, :-1] = np.where(d > steep, t[:, 1:], t[:, :-1])
+        z_in[:, 1:] = np.where(-d > steep, t[:, :-1], t[:, 1:])
+        tri = np.stack([z_in, t, z_out], axis=2)
+        inc = np.ones(tri.shape, dtype=bool)
+        inc[..., 0] = z_in != t
+        inc[..., 2] = z_out != t
+        self.inc = inc
+        self.z = tri[inc]
+        self.x = np.broadcast_to(np.arange(n, dtype=np.float32)[None, :, None], tri.shape)[inc]
+        self.index = (np.cumsum(inc.ravel()) - 1).reshape(tri.shape)
+        counts = inc.reshape(n_lines, -1).sum(axis=1)
+        self.starts = np.concatenate([[0], np.cumsum(counts)])
+
+    def line_range(self, k: int) -> tuple[int, int]:
+        return int(self.starts[k]), int(self.starts[k + 1])
+
+    def pixel_first(self, r: np.ndarray, c: np.ndarray) -> np.ndarray:
+        return np.where(self.inc[r, c, 0], self.index[r, c, 0], self.index[r, c, 1])
+
+    def pixel_last(self, r: np.ndarray, c: np.ndarray) -> np.ndarray:
+        return np.where(self.inc[r, c, 2], self.index[r, c, 2], self.index[r, c, 1])
+
+    def force(self, extra: np.ndarray | None) -> np.ndarray:
+        f = np.zeros(len(self.z), dtype=bool)
+        f[self.starts[:-1]] = True
+        f[self.starts[1:] - 1] = True
+        if extra is not None:
+            f[extra] = True
+        return f
 
 
 def _close_gaps(mask: np.ndarray, gap: int) -> np.ndarray:

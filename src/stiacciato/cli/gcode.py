@@ -1,0 +1,80 @@
+"""`stiacciato gcode JOB` (build through the gcode stage) and `stiacciato gcode-info FILE`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from .. import pipeline
+from ..fab.info import DEFAULT_RAPID_MM_MIN, hms, info
+
+
+@click.command("gcode")
+@click.argument("job", type=click.Path(path_type=Path))
+@click.option("--out", type=click.Path(path_type=Path), help="Output folder (default JOB/out).")
+@click.option("--profile", type=str, default=None, help="Machine profile name or path.")
+@click.option("--direction", type=click.Choice(["x", "y", "both"]), default=None,
+              help="CNC finishing scan lines along X, Y or both.")
+@click.option("--stepover", "stepover_mm", type=float, default=None,
+              help="CNC finishing step-over in mm (default: the tool's).")
+@click.option("--allowance", "allowance_mm", type=float, default=None,
+              help="Stock the CNC roughing leaves for the finish, mm (default 0.3).")
+@click.option("--no-rough", is_flag=True, help="CNC: finish only, no roughing pass.")
+@click.option("--split-tools", is_flag=True, default=None,
+              help="CNC: one file per tool instead of M0 pauses between tools.")
+@click.option("--no-sim", is_flag=True, help="CNC: skip the simulated cut.")
+@click.option("--force", is_flag=True, help="Rebuild every stage even if up to date.")
+def command(job: Path, out: Path | None, profile: str | None, direction: str | None,
+            stepover_mm: float | None, allowance_mm: float | None, no_rough: bool,
+            split_tools: bool | None, no_sim: bool, force: bool) -> None:
+    """Write the G-code JOB's machine profile needs (slice for FDM, mill for CNC)."""
+    opts = {"direction": direction, "stepover_mm": stepover_mm, "allowance_mm": allowance_mm,
+            "rough": False if no_rough else None, "split_tools": split_tools or None,
+            "simulate": False if no_sim else None}
+    opts = {k: v for k, v in opts.items() if v is not None}
+    result = pipeline.build(job, out=out, until="gcode", profile=profile,
+                            options={"gcode": opts}, force=force)
+    rep = result.report
+    g = rep.get("gcode", {})
+    click.echo(f"gcode for {rep['job']} -> {result.out_dir} ({rep['timings_s']['total']:.2f} s)")
+    for name in g.get("files", []):
+        click.echo(f"  {name}")
+    if g.get("machine") == "fdm":
+        click.echo(f"  {g['layers']} layers of {g['layer_height_mm']:g} mm; print "
+                   f"{g.get('print_time', '?')}; filament {g.get('filament_g', '?')} g "
+                   f"({g.get('filament_mm', '?')} mm)")
+    elif g.get("machine") == "cnc":
+        click.echo(f"  {g['lines']} lines; cutting {g['cutting_time']} at the feeds")
+        sim = g.get("simulation")
+        if sim:
+            click.echo(f"  simulated cut: gouge {sim['max_gouge_mm']:.3f} mm "
+                       f"(tolerance {sim['tolerance_mm']:g}), RMS {sim['rms_deviation_mm']:.3f} mm, "
+                       f"{100 * sim['within_0.1mm_share']:.1f} % within 0.1 mm -> {sim['image']}")
+    else:
+        click.echo(f"  {g.get('note', 'no G-code for this profile')}")
+
+
+@click.command("gcode-info")
+@click.argument("file", type=click.Path(path_type=Path))
+@click.option("--rapid", "rapid_mm_min", type=float, default=DEFAULT_RAPID_MM_MIN,
+              show_default=True, help="Rapid (G0) rate assumed for the time, mm/min.")
+def info_command(file: Path, rapid_mm_min: float) -> None:
+    """Lines, bounds and estimated time of any G-code FILE."""
+    i = info(file, rapid_mm_min)
+    click.echo(f"{file}: {i['lines']} lines, {i['moves']} moves")
+    for axis, (lo, hi) in i["bounds_mm"].items():
+        click.echo(f"  {axis} {lo:10.3f} .. {hi:10.3f} mm")
+    click.echo(f"  feed path {i['feed_length_mm']:.0f} mm, rapids {i['rapid_length_mm']:.0f} mm")
+    click.echo(f"  estimated time {hms(i['estimated_time_s'])} (feeds; rapids at "
+               f"{rapid_mm_min:g} mm/min; no acceleration)")
+    if i.get("pauses"):
+        click.echo(f"  {i['pauses']} pause(s) (M0/M1)")
+    if "layers" in i:
+        click.echo(f"  {i['layers']} layers")
+    sl = i.get("slicer", {})
+    if "estimated_time" in sl:
+        click.echo(f"  slicer's estimate {hms(sl['estimated_time'])}")
+    if "filament_mm" in sl:
+        grams = f", {sl['filament_g']:g} g" if "filament_g" in sl else ""
+        click.echo(f"  filament {sl['filament_mm']:g} mm{grams}")

@@ -1,0 +1,214 @@
+"""The gcode stage: solid -> the G-code the job's machine needs (Program).
+
+FDM profiles slice the solid's STL with PrusaSlicer (slicer.py); CNC profiles mill the relief's
+heightmap (toolpath.py, gcode.py) and prove it with a simulated cut (simulate.py), refusing a
+program that would gouge beyond the profile's tolerance; mesh profiles (PolyJet) make no G-code.
+
+Settings come from the job's [gcode] table, overridden by `ctx.options["gcode"]` (same keys):
+direction (x | y | both), stepover_mm, allowance_mm, finish_tool, rough_tool, rough (bool),
+split_tools (bool: one file per tool instead of M0 pauses), simulate (bool), rapid_mm_min.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import StiacciatoError
+from ..fingerprint import file_digest
+from ..relief.model import Relief
+from . import gcode as gcode_mod
+from . import simulate as sim_mod
+from . import slicer, toolpath
+from .info import DEFAULT_RAPID_MM_MIN, hms, info
+from .model import Pass, Program, Toolpath
+
+KEYS: dict[str, tuple[type, ...]] = {
+    "direction": (str,), "stepover_mm": (int, float), "allowance_mm": (int, float),
+    "finish_tool": (str,), "rough_tool": (str,), "rough": (bool,), "split_tools": (bool,),
+    "simulate": (bool,), "rapid_mm_min": (int, float),
+}
+SIM_IMAGE = "cnc-sim.png"
+
+
+def settings(ctx) -> dict[str, Any]:
+    """The job's [gcode] table, strictly checked, with the command line's overrides on top."""
+    path = getattr(getattr(ctx, "config", None), "path", None)
+    table = dict(getattr(getattr(ctx, "config", None), "tables", {}).get("gcode", {}) or {})
+    merged: dict[str, Any] = {}
+    for source, values, where in ((table, table, path), (ctx.options.get("gcode") or {}, None, None)):
+        for key, value in source.items():
+            if value is None:
+                continue
+            if key not in KEYS:
+                raise StiacciatoError(f"unknown key 'gcode.{key}' (allowed: "
+                                      f"{', '.join(sorted(KEYS))})", file=where)
+            ok = isinstance(value, KEYS[key]) and (bool in KEYS[key] or not isinstance(value, bool))
+            if not ok:
+                raise StiacciatoError(f"'gcode.{key}' has the wrong type "
+                                      f"({type(value).__name__})", file=where)
+            merged[key] = value
+    return merged
+
+
+def fingerprint(ctx) -> dict[str, Any]:
+    """The profile (and its slicer config), the [gcode] table and the gcode options."""
+    prof = ctx.profile
+    cfg = prof.fdm.slicer_config if prof.fdm is not None else None
+    return {"profile": prof.values, "kind": prof.kind,
+            "slicer_config": file_digest(cfg) if cfg is not None else None,
+            "settings": settings(ctx)}
+
+
+def _relief_of(solid: Any) -> Relief:
+    if isinstance(solid, Relief):
+        return solid
+    relief = getattr(solid, "relief", None)
+    if relief is None:
+        raise StiacciatoError("the gcode stage needs the solid's relief")
+    return relief
+
+
+def run(ctx, solid: Any) -> tuple[Program, dict[str, Any]]:
+    prof = ctx.profile
+    opts = settings(ctx)
+    if prof.kind == "mesh":
+        section = {"machine": "mesh", "files": [],
+                   "note": f"profile {prof.name} prints from the STL/3MF: no G-code"}
+        return Program("none", (), section), {"gcode": section}
+    if prof.kind == "fdm":
+        return _fdm(ctx, solid, opts)
+    return _cnc(ctx, solid, opts)
+
+
+def _fdm(ctx, solid: Any, opts: dict[str, Any]) -> tuple[Program, dict[str, Any]]:
+    prof = ctx.profile
+    stl = getattr(solid, "stl", None)
+    if stl is None or not Path(stl).is_file():
+        raise StiacciatoError("the gcode stage needs the solid's STL (build the solid stage)")
+    verts = getattr(solid, "vertices", None)
+    if verts is not None and len(verts):
+        v = np.asarray(verts, dtype=np.float64)
+        size = tuple(float(s) for s in (v.max(0) - v.min(0)))
+    else:
+        r = _relief_of(solid)
+        size = (r.width_mm, r.height_mm, float(np.max(r.z)))
+    relief = getattr(solid, "relief", None)
+    step = None
+    if relief is not None:
+        rep = getattr(relief, "report", {}) or {}
+        for key in ("min_step_mm", "smallest_step_mm"):
+            if isinstance(rep.get(key), (int, float)):
+                step = float(rep[key])
+    ctx.progress("gcode: slicing with PrusaSlicer", 0.1)
+    out = ctx.stage_dir / "relief.gcode"
+    t0 = time.perf_counter()
+    section = slicer.slice_solid(Path(stl), out, prof, size, step)  # type: ignore[arg-type]
+    section["files"] = [out.name]
+    section["slice_s"] = round(time.perf_counter() - t0, 2)
+    return Program("fdm", (out,), section), {"gcode": section}
+
+
+def _pass_time(p: Pass, safe_z: float, rapid: float) -> tuple[float, float]:
+    """Path length (mm) and time (s) of a pass from its feeds: cuts, plunges, rapids."""
+    t = p.tool
+    length = time_s = 0.0
+    last = None
+    for run in p.runs:
+        cut = float(np.sum(np.linalg.norm(np.diff(run, axis=0), axis=1))) if len(run) > 1 else 0.0
+        plunge = 1.0 - float(run[0, 2]) if len(run) else 0.0
+        hop = 0.0 if last is None else float(np.hypot(*(run[0, :2] - last[:2])))
+        length += cut
+        time_s += cut / t.feed_mm_min * 60 + plunge / t.plunge_mm_min * 60
+        time_s += (hop + 2 * safe_z) / rapid * 60
+        last = run[-1]
+    return length, time_s
+
+
+def _cnc(ctx, solid: Any, opts: dict[str, Any]) -> tuple[Program, dict[str, Any]]:
+    prof = ctx.profile
+    cnc = prof.cnc
+    assert cnc is not None
+    relief = _relief_of(solid)
+    s = toolpath.Settings(
+        direction=opts.get("direction", "x"),
+        allowance_mm=float(opts.get("allowance_mm", 0.3)),
+        stepover_mm=float(opts["stepover_mm"]) if "stepover_mm" in opts else None,
+        finish_tool=opts.get("finish_tool"), rough_tool=opts.get("rough_tool"),
+        rough=bool(opts.get("rough", True)))
+    rapid = float(opts.get("rapid_mm_min", DEFAULT_RAPID_MM_MIN))
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    tp = toolpath.plan(relief, cnc, s, prof.work_area_mm, ctx.progress)
+    timings["toolpath"] = time.perf_counter() - t0
+    title = getattr(getattr(ctx, "config", None), "title", None) or "relief"
+    t0 = time.perf_counter()
+    files = gcode_mod.write(tp, ctx.stage_dir, title, bool(opts.get("split_tools", False)))
+    timings["write"] = time.perf_counter() - t0
+    section = cnc_report(tp, files, rapid)
+    if opts.get("simulate", True):
+        ctx.progress("gcode: simulated cut", 0.8)
+        t0 = time.perf_counter()
+        sim = sim_mod.simulate(relief, tp, cnc.tolerance_mm)
+        sim_mod.write_png(ctx.stage_dir / SIM_IMAGE, sim, tp.mm_per_px)
+        timings["simulate"] = time.perf_counter() - t0
+        section["simulation"] = {**sim.report, "image": SIM_IMAGE}
+        if not sim.report["gouges_within_tolerance"]:
+            raise StiacciatoError(f"the simulated cut gouges {sim.report['max_gouge_mm']:.3f} mm "
+                                  f"into the relief, beyond the tolerance "
+                                  f"({cnc.tolerance_mm:g} mm); no G-code written",
+                                  file=prof.source)
+    section["timings_s"] = {k: round(v, 3) for k, v in timings.items()}
+    return Program("cnc", tuple(files), section, tp), {"gcode": section}
+
+
+def cnc_report(tp: Toolpath, files: list[Path], rapid: float) -> dict[str, Any]:
+    passes = []
+    for p in tp.passes:
+        length, secs = _pass_time(p, tp.safe_z_mm, rapid)
+        passes.append({
+            "tool": p.tool.name, "shape": p.tool.shape, "diameter_mm": p.tool.diameter_mm,
+            "role": p.role, "direction": p.direction, "stepover_mm": round(p.stepover_mm, 4),
+            "levels_mm": list(p.levels_mm), "runs": len(p.runs),
+            "points": int(sum(len(r) for r in p.runs)), "cut_length_mm": round(length, 1),
+            "time_s": round(secs, 1), "feed_mm_min": p.tool.feed_mm_min,
+            "spindle_rpm": p.tool.spindle_rpm})
+    infos = [info(f, rapid) for f in files]
+    total = sum(i["estimated_time_s"] for i in infos)
+    return {
+        "machine": "cnc",
+        "dialect": "GRBL 1.1",
+        "files": [f.name for f in files],
+        "origin": "X0 Y0 = the relief's lower-left corner; Z0 = stock top = highest point",
+        "stock_mm": list(tp.stock_mm),
+        "relief_thickness_mm": round(tp.z_top_mm, 3),
+        "deepest_cut_mm": round(-min(float(r[:, 2].min()) for p in tp.passes for r in p.runs), 3),
+        "passes": passes,
+        "lines": sum(i["lines"] for i in infos),
+        "bytes": sum(f.stat().st_size for f in files),
+        "bounds_mm": infos[0]["bounds_mm"] if len(infos) == 1 else [i["bounds_mm"] for i in infos],
+        "cutting_time_s": round(total, 1),
+        "cutting_time": hms(total),
+        "rapid_mm_min": rapid,
+        **({"note": tp.report} if tp.report else {}),
+    }
+
+
+def load(ctx) -> Program:
+    """The Program a previous build published in ctx.out_dir (for the send stage)."""
+    from ..pipeline import read_report
+
+    rep = read_report(ctx.out_dir).get("gcode")
+    if not isinstance(rep, dict):
+        raise StiacciatoError("no G-code built yet: run `stiacciato gcode JOB`",
+                              file=ctx.out_dir)
+    files = tuple(ctx.out_dir / f for f in rep.get("files", []))
+    missing = [f for f in files if not f.is_file()]
+    if missing:
+        raise StiacciatoError("G-code file missing: rebuild with `stiacciato gcode JOB`",
+                              file=missing[0])
+    kind = {"fdm": "fdm", "cnc": "cnc"}.get(rep.get("machine", ""), "none")
+    return Program(kind, files, rep)

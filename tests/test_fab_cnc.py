@@ -1,0 +1,192 @@
+"""CNC milling: GRBL-clean G-code, simulated cuts within tolerance, the refusals."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from stiacciato import pipeline, profiles
+from stiacciato.errors import StiacciatoError
+from stiacciato.files import write_json
+from stiacciato.fab import gcode, simulate, stage, toolpath
+from stiacciato.fab.info import parse
+from fab_helpers import cnc, dome_and_box, relief, tool
+
+REPO = Path(__file__).resolve().parents[1]
+GRBL_G = {"0", "1", "2", "3", "4", "10", "17", "18", "19", "20", "21", "28", "30", "38.2",
+          "40", "43.1", "49", "53", "54", "55", "56", "57", "58", "59", "61", "80", "90", "91",
+          "92", "93", "94"}
+GRBL_M = {"0", "1", "2", "3", "4", "5", "7", "8", "9", "30", "56"}
+
+
+def assert_grbl(text: str) -> None:
+    """An independent reading of GRBL 1.1's limits, line by line."""
+    lines = text.splitlines()
+    assert lines[-1] in ("M2", "M30")
+    assert any(ln.startswith("G21 G90 G17") for ln in lines[:10])
+    assert "M3 S" in text and "M5" in text
+    for n, line in enumerate(lines, 1):
+        assert len(line) <= 79, (n, line)
+        code = re.sub(r"\([^)]*\)", "", line)
+        assert "(" not in code and ")" not in code, (n, line)
+        for letter, value in re.findall(r"([A-Z])([-+]?[\d.]+)", code):
+            assert letter in "FGIJKLMNPRSTXYZ", (n, line)
+            v = value.rstrip("0").rstrip(".") if "." in value else value
+            if letter == "G":
+                assert v in GRBL_G, (n, line)
+            if letter == "M":
+                assert v in GRBL_M, (n, line)
+        leftover = re.sub(r"([A-Z])([-+]?[\d.]+)", "", code).strip()
+        assert leftover == "", (n, line)
+
+
+@pytest.mark.parametrize("direction", ["x", "y", "both"])
+def test_synthetic_relief_mills_within_tolerance(tmp_path, direction):
+    rel = dome_and_box()
+    c = cnc()
+    tp = toolpath.plan(rel, c, toolpath.Settings(direction=direction))
+    files = gcode.write(tp, tmp_path, "dome")
+    text = files[0].read_text()
+    assert_grbl(text)
+    assert text.count("\nM0\n") == len(tp.passes) - 1          # a pause before each new tool
+    sim = simulate.simulate(rel, tp, c.tolerance_mm)
+    rep = sim.report
+    assert rep["max_gouge_mm"] <= c.tolerance_mm
+    # the ball cannot reach into the box's inner corners: that, and only that, is left over
+    assert rep["within_0.1mm_share"] >= 1.0 - rep["unreachable_share"] - 0.02
+    assert rep["left_by_stepover_max_mm"] < 0.1
+    # G-code bounds: inside the relief, never above the safe height
+    info = parse(text)
+    assert info["bounds_mm"]["X"][0] >= 0 and info["bounds_mm"]["X"][1] <= rel.width_mm + 1e-6
+    assert info["bounds_mm"]["Z"][1] == c.safe_z_mm
+    assert info["bounds_mm"]["Z"][0] >= -(rel.z.max() - rel.z.min()) - 1e-3
+
+
+def test_split_tools_writes_one_file_per_tool(tmp_path):
+    tp = toolpath.plan(dome_and_box(), cnc())
+    files = gcode.write(tp, tmp_path, "dome", split_tools=True)
+    assert [f.name for f in files] == ["relief-1-rough.gcode", "relief-2-finish.gcode"]
+    for f in files:
+        assert_grbl(f.read_text())
+        assert "\nM0\n" not in f.read_text()
+
+
+def test_douglas_peucker_keeps_every_sample_within_tolerance():
+    rng = np.random.default_rng(3)
+    x = np.linspace(0, 20, 500)
+    z = np.stack([np.sin(x * k) + 0.05 * rng.standard_normal(500) for k in (0.3, 1, 3)])
+    z = np.vstack([z, np.zeros((1, 500)), np.where(x > 10, 2.0, 0.0)[None]])
+    keep = gcode.simplify(z, 0.02)
+    for row, k in zip(z, keep):
+        cols = np.flatnonzero(k)
+        assert cols[0] == 0 and cols[-1] == 499
+        assert np.abs(np.interp(np.arange(500), cols, row[cols]) - row).max() <= 0.02 + 1e-6
+    assert keep[3].sum() == 2 and keep[4].sum() <= 4
+
+
+def example_relief(name: str, tmp_path: Path):
+    """The example job's relief: from the relief stage, or (until it exists) its heightmap."""
+    job = REPO / "jobs" / name
+    if "relief" in pipeline.stage_names():
+        res = pipeline.build(job, out=tmp_path / "out", until="relief", profile="grbl-router")
+        return res.results["relief"]
+    res = pipeline.build(job, out=tmp_path / "out", until="heightmap")
+    g = res.results["heightmap"].g
+    mm = min(400.0 / g.shape[1], 300.0 / g.shape[0])
+    return relief(3.0 + 8.0 * g, mm, 3.0)
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in (REPO / "jobs").iterdir()
+                                        if (p / "job.toml").is_file()))
+def test_example_jobs_mill_without_gouging(tmp_path, name):
+    try:
+        rel = example_relief(name, tmp_path)
+    except StiacciatoError as err:
+        pytest.skip(f"example {name} does not build here: {err}")
+    prof = profiles.load("grbl-router")
+    tp = toolpath.plan(rel, prof.cnc, toolpath.Settings(), prof.work_area_mm)
+    sim = simulate.simulate(rel, tp, prof.cnc.tolerance_mm)
+    assert sim.report["max_gouge_mm"] <= prof.cnc.tolerance_mm, sim.report
+
+
+def fake_ctx(tmp_path: Path, profile: str, gcode_table=None, options=None):
+    stage_dir = tmp_path / "stage"
+    stage_dir.mkdir(exist_ok=True)
+    return SimpleNamespace(profile=profiles.load(profile), options={"gcode": options or {}},
+                           config=SimpleNamespace(path=tmp_path / "job.toml", title="t",
+                                                  tables={"gcode": gcode_table or {}}),
+                           stage_dir=stage_dir, out_dir=stage_dir,
+                           progress=lambda msg, frac=None: None)
+
+
+def test_stage_writes_gcode_simulation_image_and_report(tmp_path):
+    ctx = fake_ctx(tmp_path, "grbl-router", {"direction": "both"})
+    prog, section = stage.run(ctx, SimpleNamespace(relief=dome_and_box()))
+    g = section["gcode"]
+    assert prog.kind == "cnc" and [p.name for p in prog.files] == ["relief.gcode"]
+    assert (ctx.stage_dir / "cnc-sim.png").is_file()
+    assert g["simulation"]["max_gouge_mm"] <= 0.05
+    assert [p["role"] for p in g["passes"]] == ["rough", "finish", "finish"]
+    assert g["cutting_time_s"] > 0 and g["lines"] > 100
+    with pytest.raises(StiacciatoError, match="no G-code built yet"):
+        stage.load(ctx)
+    write_json(ctx.out_dir / "report.json", section)
+    assert stage.load(ctx).files == prog.files
+
+
+def test_stage_rejects_unknown_gcode_keys(tmp_path):
+    ctx = fake_ctx(tmp_path, "grbl-router", {"stepover": 0.3})
+    with pytest.raises(StiacciatoError, match="unknown key 'gcode.stepover'"):
+        stage.run(ctx, SimpleNamespace(relief=dome_and_box()))
+
+
+def test_mesh_profiles_make_no_gcode(tmp_path):
+    prog, section = stage.run(fake_ctx(tmp_path, "polyjet"), SimpleNamespace())
+    assert prog.kind == "none" and prog.files == ()
+
+
+# --- refusals ------------------------------------------------------------------------------
+
+def test_refuses_a_tool_larger_than_the_relief():
+    small = relief(np.full((20, 30), 2.0, np.float32), 0.2)    # 5.8 x 3.8 mm
+    with pytest.raises(StiacciatoError, match="larger than the relief"):
+        toolpath.plan(small, cnc())
+
+
+@pytest.mark.parametrize("stepover", [0.0, -1.0])
+def test_refuses_a_stepover_of_zero(stepover):
+    with pytest.raises(StiacciatoError, match="step-over must be positive"):
+        toolpath.plan(dome_and_box(), cnc(tool("ball", 3.0, stepover_mm=stepover)))
+    with pytest.raises(StiacciatoError, match="step-over must be positive"):
+        toolpath.plan(dome_and_box(), cnc(), toolpath.Settings(stepover_mm=stepover))
+
+
+def test_refuses_a_relief_deeper_than_the_tools_reach():
+    with pytest.raises(StiacciatoError, match="beyond the reach of tool"):
+        toolpath.plan(dome_and_box(), cnc(tool("ball", 3.0, flute_length_mm=4.0)))
+    with pytest.raises(StiacciatoError, match="beyond the reach of tool"):
+        toolpath.plan(dome_and_box(), cnc(tool("flat", 6.0, flute_length_mm=3.0),
+                                          tool("ball", 3.0)))
+
+
+def test_refuses_a_relief_deeper_than_the_stock():
+    with pytest.raises(StiacciatoError, match="deeper than the stock"):
+        toolpath.plan(dome_and_box(), cnc(stock=8.0))
+
+
+def test_refuses_a_relief_larger_than_the_machine():
+    with pytest.raises(StiacciatoError, match="larger than the machine"):
+        toolpath.plan(dome_and_box(), cnc(), work_area_mm=(40.0, 40.0, 50.0))
+
+
+def test_refuses_gcode_grbl_rejects():
+    with pytest.raises(StiacciatoError, match="79"):
+        gcode.check_grbl(["G0 X1", "(" + "x" * 80 + ")"])
+    with pytest.raises(StiacciatoError, match="G64"):
+        gcode.check_grbl(["G21 G90", "G64 P0.01"])
+    with pytest.raises(StiacciatoError, match="M6"):
+        gcode.check_grbl(["T2 M6"])

@@ -1,0 +1,58 @@
+"""Tool compensation against analytic tool-tip heights (ball, flat, V) and its dual, the sweep."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from stiacciato.fab.tools import compensate, sweep
+from fab_helpers import tool
+
+MM = 0.1
+
+
+def ball_p(r: float, radius: float) -> float:
+    return radius - math.sqrt(radius * radius - r * r)
+
+
+def test_ball_over_a_single_spike_is_the_sphere_below_it():
+    h, radius = 2.0, 1.5
+    z = np.zeros((61, 61), np.float32)
+    z[30, 30] = h
+    tip = compensate(z, tool("ball", 2 * radius), MM)
+    for i, j in [(30, 30), (30, 35), (30, 44), (40, 30), (39, 38), (30, 45), (30, 50), (52, 30)]:
+        r = math.hypot(i - 30, j - 30) * MM
+        want = max(0.0, h - ball_p(r, radius)) if r <= radius + 1e-9 else 0.0
+        assert tip[i, j] == pytest.approx(want, abs=1e-5), (i, j)
+
+
+def test_ball_over_a_step_rolls_down_the_edge():
+    hstep, radius = 3.0, 1.5
+    z = np.zeros((21, 80), np.float32)
+    z[:, 40:] = hstep
+    tip = compensate(z, tool("ball", 2 * radius), MM)
+    for j in range(20, 80):
+        d = (40 - j) * MM            # horizontal distance to the step's top edge
+        want = hstep if d <= 0 else (hstep - ball_p(d, radius) if d <= radius + 1e-9 else 0.0)
+        assert tip[10, j] == pytest.approx(max(want, 0.0), abs=1e-5), j
+
+
+def test_flat_and_v_over_a_spike():
+    z = np.zeros((41, 41), np.float32)
+    z[20, 20] = 1.0
+    flat = compensate(z, tool("flat", 2.0), MM)
+    assert flat[20, 30] == pytest.approx(1.0) and flat[20, 31] == 0.0   # radius 1 mm = 10 px
+    v = compensate(z, tool("v", 2.0, angle=90.0), MM)                   # p(r) = r
+    assert v[20, 25] == pytest.approx(0.5, abs=1e-5)
+    assert v[27, 20] == pytest.approx(0.3, abs=1e-5)
+    assert v[20, 31] == 0.0
+
+
+def test_the_swept_tool_never_cuts_below_the_surface_it_was_compensated_for():
+    rng = np.random.default_rng(1)
+    z = rng.random((60, 70)).astype(np.float32) * 2
+    for t in (tool("ball", 2.0), tool("flat", 1.0), tool("v", 2.0, angle=60.0)):
+        left = sweep(compensate(z, t, MM), t, MM)
+        assert (left - z).min() >= -1e-5
