@@ -1,0 +1,218 @@
+"""Livewire polygons (paper 2.1.1, its reference [25]): a few seeds, the boundary from the picture.
+
+A LabelMe polygon with `"livewire": true` in its `flags` is a closed loop of seeds; between
+consecutive seeds the region's boundary is the cheapest path through the picture's edges, found
+with OpenCV's intelligent scissors (`cv2.segmentation.IntelligentScissorsMB`, Mortensen &
+Barrett's livewire). Headless, the snapping happens at load time, deterministically.
+
+Speed on a 24 MP painting with hundreds of seeds: the edge features (Canny, gradient direction
+and magnitude) are computed once per region, over the seeds' bounding box padded; each seed
+pair's shortest path (Dijkstra inside the scissors) then runs only in a window around that pair,
+cut from those features, never over the whole picture.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from ..errors import StiacciatoError
+
+PAD = 24              # pixels around a region's seeds where its boundary may run
+PAIR_PAD = 0.4        # a pair's window: its box widened by this share of the seed distance ...
+PAIR_PAD_MIN = 12     # ... and at least this many pixels
+SEED_SNAP = 3         # a seed moves to the strongest edge within this radius (pixels)
+SIMPLIFY = 0.5        # the snapped pixel path is simplified to within this (pixels)
+GRAD_TOP = 99.5       # gradient magnitude cost is 0 from this percentile of the crop's up
+
+
+def _grey_float(image: np.ndarray) -> np.ndarray:
+    """Float32 channels in [0, 255], whatever the bit depth (edges are found on every channel)."""
+    img = image.astype(np.float32)
+    if image.dtype == np.uint16:
+        img *= 255.0 / 65535.0
+    if img.ndim == 2:
+        img = img[..., None]
+    return img[..., :3]
+
+
+def features(image: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The scissors' features for a crop: non-edge {0,1} u8, unit gradient f32x2, magnitude cost
+    f32 in [0, 1]; and the gradient magnitude itself (for snapping seeds).
+
+    Gradients are taken per channel after a light blur (paint texture and JPEG noise are not
+    edges), keeping at each pixel the channel with the strongest one, so a boundary between two
+    colours of equal brightness still counts. Edges are Canny's on that magnitude, with
+    thresholds from its own distribution so that dark and light paintings behave alike.
+    """
+    img = cv2.GaussianBlur(_grey_float(image), (0, 0), 1.0)
+    if img.ndim == 2:
+        img = img[..., None]
+    gx = np.stack([cv2.Sobel(img[..., c], cv2.CV_32F, 1, 0, ksize=3) for c in range(img.shape[2])], -1)
+    gy = np.stack([cv2.Sobel(img[..., c], cv2.CV_32F, 0, 1, ksize=3) for c in range(img.shape[2])], -1)
+    mag2 = gx * gx + gy * gy
+    best = np.argmax(mag2, axis=-1)[..., None]
+    gx = np.take_along_axis(gx, best, -1)[..., 0]
+    gy = np.take_along_axis(gy, best, -1)[..., 0]
+    mag = np.sqrt(np.take_along_axis(mag2, best, -1)[..., 0])
+    top = float(np.percentile(mag, GRAD_TOP)) or 1.0
+    hi = max(float(np.percentile(mag, 90)), 1e-3)
+    edges = cv2.Canny(gx.astype(np.int16), gy.astype(np.int16), 0.4 * hi, hi, L2gradient=True)
+    non_edge = (edges == 0).astype(np.uint8)
+    safe = np.where(mag > 1e-6, mag, 1.0)
+    direction = np.dstack([np.where(mag > 1e-6, gx / safe, 1.0),
+                           np.where(mag > 1e-6, gy / safe, 0.0)]).astype(np.float32)
+    cost = (1.0 - np.minimum(mag / top, 1.0)).astype(np.float32)
+    return non_edge, direction, cost, mag
+
+
+def _path(feats: tuple[np.ndarray, ...], a: np.ndarray, b: np.ndarray, box: tuple[int, int, int, int]
+          ) -> np.ndarray:
+    """The livewire path (pixels, int) from seed a to seed b inside box (x0, y0, x1, y1)."""
+    x0, y0, x1, y1 = box
+    non_edge, direction, cost = (np.ascontiguousarray(f[y0:y1, x0:x1]) for f in feats[:3])
+    tool = cv2.segmentation.IntelligentScissorsMB()
+    tool.setWeights(0.43, 0.43, 0.14)               # Mortensen & Barrett's weights
+    tool.applyImageFeatures(non_edge, direction, cost)
+    src = (int(a[0]) - x0, int(a[1]) - y0)
+    dst = (int(b[0]) - x0, int(b[1]) - y0)
+    tool.buildMap(src)
+    path = tool.getContour(dst).reshape(-1, 2).astype(np.int64)
+    if len(path) and tuple(path[0]) != src:
+        path = path[::-1]
+    return path + np.array([x0, y0])
+
+
+def _snap_seed(seed: np.ndarray, mag: np.ndarray, origin: np.ndarray, radius: int) -> np.ndarray:
+    """The seed moved to the strongest gradient within `radius` (the annotator's click is rough)."""
+    h, w = mag.shape
+    p = np.floor(seed + 0.5).astype(int) - origin
+    p = np.clip(p, 0, [w - 1, h - 1])
+    if radius <= 0:
+        return p + origin
+    xa, xb = max(p[0] - radius, 0), min(p[0] + radius + 1, w)
+    ya, yb = max(p[1] - radius, 0), min(p[1] + radius + 1, h)
+    win = mag[ya:yb, xa:xb]
+    yy, xx = np.mgrid[ya:yb, xa:xb]
+    inside = (xx - p[0]) ** 2 + (yy - p[1]) ** 2 <= radius * radius
+    # strongest edge, the nearer one on a tie (deterministic)
+    score = np.where(inside, win, -1.0) - 1e-6 * ((xx - p[0]) ** 2 + (yy - p[1]) ** 2)
+    k = int(np.argmax(score))
+    return np.array([xx.ravel()[k], yy.ravel()[k]]) + origin
+
+
+def snap(image: np.ndarray, seeds: np.ndarray, *, pad: int = PAD, seed_snap: int = SEED_SNAP,
+         simplify: float = SIMPLIFY) -> np.ndarray:
+    """The closed boundary through `seeds` (N, 2; x, y) along the picture's edges, as (M, 2) float.
+
+    The polygon is the concatenated seed-to-seed livewire paths, simplified to within
+    `simplify` pixels (so it stays editable in LabelMe); it is not closed explicitly (LabelMe's
+    convention: the last vertex joins the first).
+    """
+    seeds = np.asarray(seeds, dtype=np.float64).reshape(-1, 2)
+    if len(seeds) < 3:
+        raise StiacciatoError(f"a livewire polygon needs at least 3 seeds, not {len(seeds)}")
+    h, w = image.shape[:2]
+    lo = np.maximum(np.floor(seeds.min(axis=0)).astype(int) - pad, 0)
+    hi = np.minimum(np.ceil(seeds.max(axis=0)).astype(int) + pad + 1, [w, h])
+    crop = image[lo[1]:hi[1], lo[0]:hi[0]]
+    feats = features(crop)
+    mag = feats[3]
+    local = np.array([_snap_seed(s, mag, lo, seed_snap) for s in seeds]) - lo
+    # drop seeds that snapped onto their predecessor
+    keep = np.ones(len(local), dtype=bool)
+    keep[1:] = np.any(local[1:] != local[:-1], axis=1)
+    local = local[keep]
+    if len(local) > 1 and np.all(local[0] == local[-1]):
+        local = local[:-1]
+    if len(local) < 3:
+        raise StiacciatoError("the livewire seeds are too close together to enclose anything")
+    ch, cw = crop.shape[:2]
+    pieces = []
+    for i in range(len(local)):
+        a, b = local[i], local[(i + 1) % len(local)]
+        m = max(PAIR_PAD_MIN, int(np.ceil(PAIR_PAD * np.hypot(*(b - a)))))
+        box = (max(min(a[0], b[0]) - m, 0), max(min(a[1], b[1]) - m, 0),
+               min(max(a[0], b[0]) + m + 1, cw), min(max(a[1], b[1]) + m + 1, ch))
+        p = _path(feats, a, b, box)
+        pieces.append(p[:-1] if len(p) > 1 else p)          # b starts the next piece
+    path = np.concatenate(pieces).astype(np.int32)
+    if simplify > 0 and len(path) > 3:
+        path = cv2.approxPolyDP(path.reshape(-1, 1, 2), simplify, True).reshape(-1, 2)
+    return (path + lo).astype(np.float64)
+
+
+# ---------------------------------------------------------------------------------------------
+# the loader's and the build's side
+
+
+def snap_shapes(image: np.ndarray, shapes: tuple[Any, ...]
+                ) -> tuple[tuple[Any, ...], dict[str, list[tuple[np.ndarray, np.ndarray]]]]:
+    """Shapes with livewire polygons replaced by their snapped contours, and what was snapped.
+
+    The second value, `{label: [(seeds, contour), ...]}` in file order, is what the overview
+    draws and `snapped_labelme` writes back.
+    """
+    out = []
+    snapped: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+    for s in shapes:
+        if s.flags.get("livewire") is True and s.shape_type == "polygon":
+            try:
+                contour = snap(image, s.points)
+            except StiacciatoError as err:
+                raise StiacciatoError(err.message, region=s.label) from None
+            snapped.setdefault(s.label, []).append((np.asarray(s.points, float), contour))
+            out.append(replace(s, points=contour))
+        elif s.flags.get("livewire") is True:
+            raise StiacciatoError(f"livewire applies to polygons, not to a {s.shape_type}",
+                                  region=s.label)
+        else:
+            out.append(s)
+    return tuple(out), snapped
+
+
+def snapped_labelme(raw: dict[str, Any], snapped: dict[str, list[tuple[np.ndarray, np.ndarray]]],
+                    *, image_path: str | None = None) -> dict[str, Any]:
+    """The LabelMe document with each livewire polygon's seeds replaced by its snapped contour.
+
+    Each becomes a plain polygon (flags.livewire false): opening the file in LabelMe shows what
+    the build used, ready for correction (and, copied over the job's file, builds the same).
+    `image_path` re-points imagePath, since the file lands in out/.
+    """
+    doc = dict(raw)
+    doc["shapes"] = []
+    taken = {label: 0 for label in snapped}
+    for shape in raw.get("shapes", []):
+        shape = dict(shape)
+        flags = dict(shape.get("flags") or {})
+        label = shape.get("label")
+        if flags.get("livewire") is True and label in snapped and taken[label] < len(snapped[label]):
+            _, contour = snapped[label][taken[label]]
+            taken[label] += 1
+            shape["points"] = [[round(float(x), 2), round(float(y), 2)] for x, y in contour]
+            flags["livewire"] = False
+            shape["flags"] = flags
+        doc["shapes"].append(shape)
+    if image_path is not None:
+        doc["imagePath"] = image_path
+    doc["imageData"] = None
+    return doc
+
+
+def write_snapped(out_dir: Path, labelme_path: Path, image_path: Path,
+                  snapped: dict[str, list[tuple[np.ndarray, np.ndarray]]]) -> Path:
+    """out/regions.snapped.json: the job's LabelMe file with livewire polygons snapped."""
+    import json
+    import os
+
+    from ..files import write_json
+
+    raw = json.loads(Path(labelme_path).read_text(encoding="utf-8"))
+    rel = os.path.relpath(Path(image_path).resolve(), Path(out_dir).resolve())
+    path = Path(out_dir) / "regions.snapped.json"
+    write_json(path, snapped_labelme(raw, snapped, image_path=Path(rel).as_posix()))
+    return path

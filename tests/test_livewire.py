@@ -1,0 +1,153 @@
+"""Livewire polygons (issue 7): seeds every 40-80 px snap to the true boundary (IoU >= 0.97)."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from stiacciato.errors import StiacciatoError
+from stiacciato.job import livewire
+from stiacciato.job.labelme import Shape
+
+
+def mask_of(poly: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    m = np.zeros(shape, np.uint8)
+    cv2.fillPoly(m, [np.floor(poly + 0.5).astype(np.int32).reshape(-1, 1, 2)], 1)
+    return m.astype(bool)
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float((a & b).sum() / (a | b).sum())
+
+
+def seeds_along(truth: np.ndarray, spacing: float, rng: np.random.Generator, jitter: float = 2.0
+                ) -> np.ndarray:
+    """Seeds on the true boundary every `spacing` px of arc (a rough start), clicked to ±jitter px."""
+    cs, _ = cv2.findContours(truth.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    c = max(cs, key=len).reshape(-1, 2).astype(float)
+    arc = np.r_[0, np.cumsum(np.hypot(*np.diff(c, axis=0).T))]
+    at = np.arange(rng.uniform(0, spacing), arc[-1], spacing)
+    idx = np.searchsorted(arc, at).clip(0, len(c) - 1)
+    return c[idx] + rng.uniform(-jitter, jitter, (len(idx), 2))
+
+
+def paint(truth: np.ndarray, fg, bg, rng, noise=6.0, texture=False) -> np.ndarray:
+    h, w = truth.shape
+    img = np.empty((h, w, 3), np.float32)
+    img[:] = bg
+    if texture:   # canvas weave and brush strokes: edges everywhere, weaker than the figure's
+        yy, xx = np.mgrid[0:h, 0:w]
+        weave = 18 * np.sin(xx / 3.1) * np.sin(yy / 2.7)
+        strokes = cv2.GaussianBlur(rng.normal(0, 60, (h, w)).astype(np.float32), (0, 0), 4)
+        img += (weave + strokes)[..., None]
+    img[truth] = fg
+    img += rng.normal(0, noise, img.shape)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def disc(h=400, w=500):
+    t = np.zeros((h, w), np.uint8)
+    cv2.circle(t, (240, 210), 130, 1, -1)
+    return t.astype(bool)
+
+
+def concave(h=420, w=520):
+    t = np.zeros((h, w), np.uint8)
+    pts = np.array([[60, 60], [300, 60], [300, 150], [180, 150], [180, 250], [420, 250],
+                    [460, 360], [250, 330], [60, 380], [110, 220]])
+    cv2.fillPoly(t, [pts.reshape(-1, 1, 2)], 1)
+    return t.astype(bool)
+
+
+def figure(h=480, w=420):
+    """A standing figure: head, draped body, an arm, on a textured ground."""
+    t = np.zeros((h, w), np.uint8)
+    cv2.circle(t, (210, 80), 38, 1, -1)
+    cv2.ellipse(t, (210, 270), (85, 160), 0, 0, 360, 1, -1)
+    cv2.ellipse(t, (300, 210), (80, 22), 35, 0, 360, 1, -1)
+    cv2.rectangle(t, (190, 110), (230, 130), 1, -1)
+    return t.astype(bool)
+
+
+@pytest.mark.parametrize("name,make,fg,bg,texture", [
+    ("disc", disc, (200, 180, 150), (60, 90, 120), False),
+    ("concave", concave, (40, 40, 40), (210, 200, 190), False),
+    ("figure", figure, (70, 40, 160), (150, 150, 140), True),
+])
+@pytest.mark.parametrize("spacing", [40, 80])
+def test_seeds_snap_to_the_shape(name, make, fg, bg, texture, spacing):
+    rng = np.random.default_rng(7)
+    truth = make()
+    img = paint(truth, fg, bg, rng, texture=texture)
+    seeds = seeds_along(truth, spacing, rng)
+    contour = livewire.snap(img, seeds)
+    got = iou(mask_of(contour, truth.shape), truth)
+    assert got >= 0.97, f"{name}: IoU {got:.3f} with {len(seeds)} seeds"
+    assert contour.dtype == np.float64 and contour.shape[1] == 2
+
+
+def test_deterministic_and_grey_16_bit():
+    rng = np.random.default_rng(1)
+    truth = concave()
+    img = paint(truth, (40, 40, 40), (210, 200, 190), rng)
+    seeds = seeds_along(truth, 60, rng)
+    a, b = livewire.snap(img, seeds), livewire.snap(img, seeds)
+    assert np.array_equal(a, b)
+    grey16 = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.uint16) * 257
+    assert iou(mask_of(livewire.snap(grey16, seeds), truth.shape), truth) >= 0.97
+
+
+def test_hundreds_of_seeds_on_a_large_picture_are_fast():
+    """A 24 MP painting, a region with 300 seeds: features once per region, paths per window."""
+    h, w = 4000, 6000
+    img = np.full((h, w), 90, np.uint8)
+    truth = np.zeros((h, w), np.uint8)
+    cv2.ellipse(truth, (3000, 2000), (2600, 1700), 0, 0, 360, 1, -1)
+    img[truth > 0] = 170
+    rng = np.random.default_rng(2)
+    seeds = seeds_along(truth.astype(bool), 45, rng)
+    assert len(seeds) >= 300
+    t = time.perf_counter()
+    contour = livewire.snap(img, seeds)
+    assert time.perf_counter() - t < 20
+    assert iou(mask_of(contour, truth.shape), truth.astype(bool)) >= 0.99
+
+
+def test_snap_shapes_and_snapped_labelme(tmp_path: Path):
+    rng = np.random.default_rng(3)
+    truth = disc()
+    img = paint(truth, (200, 180, 150), (60, 90, 120), rng)
+    seeds = seeds_along(truth, 60, rng)
+    shapes = (Shape("ground", "rectangle", np.array([[0.0, 0.0], [499.0, 399.0]])),
+              Shape("moon", "polygon", seeds, {"livewire": True}))
+    out, snapped = livewire.snap_shapes(img, shapes)
+    assert out[0] is shapes[0] and len(out[1].points) > len(seeds)
+    assert list(snapped) == ["moon"] and np.array_equal(snapped["moon"][0][0], seeds)
+    raw = {"version": "5.4.1", "imagePath": "painting.png", "imageData": "xx", "flags": {},
+           "imageWidth": 500, "imageHeight": 400,
+           "shapes": [{"label": "ground", "shape_type": "rectangle", "flags": {},
+                       "points": [[0, 0], [499, 399]]},
+                      {"label": "moon", "shape_type": "polygon", "flags": {"livewire": True},
+                       "points": seeds.tolist()}]}
+    lm = tmp_path / "regions.json"
+    lm.write_text(json.dumps(raw))
+    path = livewire.write_snapped(tmp_path / "out", lm, tmp_path / "painting.png", snapped)
+    doc = json.loads(path.read_text())
+    assert doc["imagePath"] == "../painting.png" and doc["imageData"] is None
+    moon = doc["shapes"][1]
+    assert moon["flags"]["livewire"] is False and len(moon["points"]) == len(out[1].points)
+    assert doc["shapes"][0] == raw["shapes"][0]
+
+
+def test_refusals():
+    img = np.zeros((50, 50), np.uint8)
+    with pytest.raises(StiacciatoError, match="at least 3 seeds"):
+        livewire.snap(img, [[1, 1], [20, 20]])
+    shapes = (Shape("x", "circle", np.array([[10.0, 10.0], [20.0, 10.0]]), {"livewire": True}),)
+    with pytest.raises(StiacciatoError, match="region 'x'"):
+        livewire.snap_shapes(img, shapes)
