@@ -501,6 +501,13 @@ on = "floor"
 [regions.bird]                  # flying: no contact, its grey is given
 type = "frontal"
 height = 0.35
+
+[relief]                        # fits the default printer (Prusa MK4, 250 x 210 mm)
+width_mm = 180
+depth_mm = 8.0
+base_mm = 3.0
+operator = "stiacciato"
+stiacciato = {{ foreground = 0.5, compression = 3.0 }}
 '''
 
 
