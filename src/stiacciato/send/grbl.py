@@ -77,6 +77,7 @@ ALARMS: dict[int, str] = {
 LINE_BUFFER = 80          # GRBL's line buffer: longer lines are refused with error:11
 PLANNER_BLOCKS = 15       # GRBL 1.1 on an ATmega328P; $I's [OPT:…] says otherwise if it differs
 RESET = b"\x18"
+ACK_MARGIN = 2            # lines of doubt added to the planner's back-off
 
 
 def error_text(code: int) -> str:
@@ -147,7 +148,8 @@ class GrblStreamer:
                  rx_buffer: int = 128, mode: str = "count", poll_hz: float = 5.0,
                  cancel: Cancel | None = None, on_progress: ProgressFn | None = None,
                  boot_wait_s: float = 2.5, status_timeout_s: float = 5.0, stall_s: float = 2.0,
-                 hold_wait_s: float = 3.0, planner_blocks: int | None = None) -> None:
+                 hold_wait_s: float = 3.0, planner_blocks: int | None = None,
+                 reserve: int | None = None) -> None:
         if mode not in ("count", "wait"):
             raise ValueError(mode)
         self.link = link
@@ -163,6 +165,9 @@ class GrblStreamer:
         self.stall = stall_s
         self.hold_wait = hold_wait_s
         self.planner_blocks = planner_blocks or PLANNER_BLOCKS
+        # Bytes of the buffer kept free: None = the job's longest line, so that one spurious
+        # `ok` (it frees a line's credit too early) still cannot overrun GRBL's ring.
+        self.reserve = reserve
         self.messages: list[str] = []
         self.warnings: list[str] = []
         self.status: Status | None = None
@@ -285,6 +290,7 @@ class GrblStreamer:
         """Stream `items` (number 0 = a synthetic resume line). Raises SendStopped on any stop."""
         self._floor = floor
         self._complete = floor
+        self._sync_complete = floor
         self._t0 = time.monotonic()
         self.progress.total = len(items)
         try:
@@ -331,6 +337,9 @@ class GrblStreamer:
             if len(ln.text) + 1 > min(LINE_BUFFER, self.rx_buffer):
                 raise _Stop(f"line is {len(ln.text)} characters; GRBL takes at most "
                             f"{LINE_BUFFER - 1}", ln.number, reset=False)
+        longest = max((len(ln.text) + 1 for ln in items), default=1)
+        reserve = longest if self.reserve is None else self.reserve
+        limit = max(self.rx_buffer - reserve, min(longest, self.rx_buffer))
         while True:
             if self.cancel.requested:
                 raise _Stop(self.cancel.reason, self._acked_line, kind="cancel")
@@ -344,7 +353,7 @@ class GrblStreamer:
                 elif self.mode == "wait" and pending:
                     break
                 data = text.encode("ascii") + b"\n"
-                if inflight + len(data) > self.rx_buffer:
+                if inflight + len(data) > limit:
                     break
                 self._write(data)
                 pending.append((i, len(data)))
@@ -401,6 +410,9 @@ class GrblStreamer:
                 if ln.is_motion:
                     acked_motion.append(idx)
                 self._update_complete(idx, acked_motion, None)
+                if not pending:
+                    # every line sent is acknowledged: the counts provably agree here
+                    self._sync_complete = self._complete
                 if self.journal and ln.number:
                     self.journal.ack(ln.number, self._complete)
                 self.progress.line = self._acked_line
@@ -455,7 +467,9 @@ class GrblStreamer:
             first_unsure = recent[-held]
         else:
             first_unsure = recent[0] if recent else last_idx + 1
-        done = self._number_before(first_unsure)
+        # A margin for acknowledgements the link may have faked or eaten (a stray `ok` shifts
+        # every later one by a line): re-cutting two lines of air on resume costs nothing.
+        done = self._number_before(max(0, first_unsure - ACK_MARGIN))
         if done > self._complete:
             self._complete = done
 
@@ -469,6 +483,12 @@ class GrblStreamer:
     def _abort(self, stop: _Stop) -> None:
         """Stop the machine safely, journal where it stood, raise SendStopped."""
         notes = []
+        if stop.kind == "desync":
+            # After a lost line every later `ok` was credited to the line before it, so nothing
+            # acknowledged since the counts last provably agreed can be called complete.
+            self._complete = min(self._complete, self._sync_complete)
+            if self.journal:
+                self.journal.revise_complete(self._complete)
         try:
             if stop.kind == "cancel":
                 notes.append(self._cancel_sequence())

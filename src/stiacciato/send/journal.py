@@ -74,6 +74,11 @@ class Journal:
             if time.monotonic() - self._last_flush >= self.flush_s:
                 self.flush()
 
+    def revise_complete(self, complete: int) -> None:
+        """Lower the complete line (a desync made later acknowledgements untrustworthy)."""
+        self.complete = complete
+        self._dirty = True
+
     def flush(self) -> None:
         if not self._dirty:
             return
@@ -141,11 +146,11 @@ def read(path: str | Path) -> JournalState:
             if "last" in rec:
                 st.acked = int(rec["last"])
             st.complete = max(st.complete, int(rec.get("complete", 0)))
-        elif kind in ("stop", "done"):
+        elif kind in ("stop", "done", "cancel", "lost"):
             st.acked = int(rec.get("acked", st.acked))
-            st.complete = max(st.complete, int(rec.get("complete", 0)))
+            st.complete = int(rec.get("complete", st.complete))  # the final word, may be lower
             st.finished = kind == "done"
-            if kind == "stop":
+            if kind != "done":
                 st.stop_reason = rec.get("reason")
                 st.stop_line = rec.get("line")
     return st

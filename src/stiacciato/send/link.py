@@ -160,7 +160,7 @@ def open_serial(url: str, baud: int, dtr: bool = True, read_timeout: float = 0.0
 
 def _why(err: BaseException) -> str:
     text = str(err)
-    return text.split("] ", 1)[-1] if text else type(err).__name__
+    return text.rsplit("] ", 1)[-1] if text else type(err).__name__
 
 
 SIM_KINDS = ("grbl", "marlin")

@@ -22,6 +22,7 @@ from .link import Link, LinkLost
 
 HISTORY = 200                  # lines kept for resend requests (the brief asks for >= 100)
 MAX_SAME_RESEND = 10           # identical resend requests before giving up
+ACK_MARGIN = 2
 PLANNER_BLOCKS = 16            # Marlin's BLOCK_BUFFER_SIZE: acked moves that may not have run
 _RESEND = re.compile(r"^(?:Resend|rs)[:\s]\s*N?(\d+)", re.IGNORECASE)
 _TEMP = re.compile(r"\b([TB]\d?):\s*(-?\d+(?:\.\d+)?)\s*/\s*(-?\d+(?:\.\d+)?)")
@@ -324,10 +325,12 @@ class MarlinStreamer:
         """An ok means "planned": the last PLANNER_BLOCKS moves may not have run yet."""
         if len(acked_motion) > PLANNER_BLOCKS:
             first_unsure = acked_motion[-PLANNER_BLOCKS]
-            return max(self._floor, first_unsure - 1)
-        if acked_motion:
-            return max(self._floor, min(acked_motion) - 1)
-        return s.line.number
+        elif acked_motion:
+            first_unsure = min(acked_motion)
+        else:
+            first_unsure = s.line.number + 1
+        # two lines of doubt for an `ok` the link faked or ate (it shifts the later ones)
+        return max(self._floor, first_unsure - 1 - ACK_MARGIN)
 
     # -- stopping --------------------------------------------------------------------------
     def _abort(self, stop: _Stop) -> None:

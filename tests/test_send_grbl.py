@@ -1,0 +1,231 @@
+"""GRBL streaming against the GRBL 1.1 emulator over a real pty."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+
+import pytest
+
+from stiacciato.send import Cancel, send_file
+from stiacciato.send import journal as jr
+from stiacciato.send.grbl import ERRORS
+
+from test_send_support import Faults, cnc_lines, expected, grbl, run, write
+
+
+def _truthful(emu, lines: list[str], complete: int) -> None:
+    """The journal's 'complete' line really ran: the executed log covers file lines 1..complete."""
+    exp = expected(lines[:complete], "grbl")
+    assert emu.executed[: len(exp)] == exp
+
+
+def test_10k_lines_execute_once_in_order_within_buffer(tmp_path):
+    lines = cnc_lines(10_000)
+    path = write(tmp_path, lines)
+    emu = grbl(speed=1500.0)
+    res, stop = run(emu, path, "grbl")
+    assert stop is None, stop
+    assert res.completed and res.lines_acked == 10_000
+    assert emu.executed == expected(lines, "grbl")       # every line once, in order
+    assert emu.overruns == 0
+    assert 0 < emu.max_unacked <= 128                    # seen from the controller's side
+    assert emu.max_ring > 128 - 2 * 22                   # and the buffer was really kept full
+    assert emu.planner_size == 15
+    st = jr.read(res.journal)
+    assert st.finished and st.complete == 10_000 and st.acked == len(lines)
+
+
+def test_smaller_buffer_is_respected(tmp_path):
+    lines = cnc_lines(600)
+    emu = grbl(rx_buffer=64, speed=150.0)
+    res, stop = run(emu, write(tmp_path, lines), "grbl", rx_buffer=64)
+    assert stop is None and res.completed
+    assert emu.executed == expected(lines, "grbl")
+    assert emu.overruns == 0 and emu.max_unacked <= 64
+
+
+def test_wire_bytes_are_stripped_lines_with_single_newline(tmp_path):
+    lines = ["g21 ( units )", "G1  X10.5 Y2  F100 ; first move", "", "%", "  G0 Z5  "]
+    emu = grbl()
+    res, stop = run(emu, write(tmp_path, lines), "grbl")
+    assert stop is None
+    wire = bytes(emu.received).replace(b"?", b"")
+    assert wire == b"$I\ng21\nG1X10.5Y2F100\nG0Z5\n"
+    assert b"\r" not in wire
+    assert emu.executed == ["G21", "G1X10.5Y2F100", "G0Z5"]
+
+
+def test_dollar_settings_go_send_and_wait(tmp_path):
+    # An EEPROM write loses whatever arrives meanwhile: streaming past `$` would overrun.
+    lines = cnc_lines(200)
+    lines.insert(100, "$110=2500")
+    emu = grbl(speed=150.0)
+    res, stop = run(emu, write(tmp_path, lines), "grbl")
+    assert stop is None, stop
+    assert emu.overruns == 0
+    assert emu.settings[110] == 2500
+    assert emu.executed == [x for x in expected(lines, "grbl") if not x.startswith("$")]
+
+
+def test_error_stops_resets_and_names_the_line(tmp_path):
+    lines = cnc_lines(400)
+    lines[156] = "G1 X1 E5"                                # E: not a GRBL word -> error:20
+    path = write(tmp_path, lines)
+    emu = grbl(speed=50.0)
+    res, stop = run(emu, path, "grbl")
+    assert stop is not None and stop.line == 157
+    assert "error:20" in str(stop) and ERRORS[20] in str(stop)
+    assert str(stop).startswith(f"{path}:157: ")
+    wire = bytes(emu.received)
+    assert wire.endswith(b"\x18") or b"\x18" in wire[wire.index(b"G1X1E5"):]
+    assert len(emu.executed) < 156                         # nothing after the bad line ran
+    st = jr.read(path.with_name("job.nc.journal"))
+    assert st.stop_line == 157 and not st.finished
+    assert st.complete <= 156
+    _truthful(emu, lines, st.complete)
+
+
+@pytest.mark.parametrize("fault,kind", [
+    (Faults(garble_line=120), "error:1"),
+    (Faults(alarm_after=150), "ALARM:1"),
+    (Faults(reset_after=150), "reset"),
+    (Faults(vanish_after=150), "lost"),
+])
+def test_faults_stop_cleanly_with_a_truthful_journal(tmp_path, fault, kind):
+    lines = cnc_lines(400)
+    path = write(tmp_path, lines)
+    emu = grbl(speed=50.0, faults=fault)
+    t0 = time.monotonic()
+    res, stop = run(emu, path, "grbl")
+    assert time.monotonic() - t0 < 15
+    assert stop is not None and kind in str(stop)
+    st = jr.read(path.with_name("job.nc.journal"))
+    assert not st.finished and st.stop_reason
+    _truthful(emu, lines, st.complete)
+    if fault.garble_line:
+        # received line 120 is $I + 119 program lines: file line 119 (all lines are commands)
+        assert stop.line == 119 and st.stop_line == 119
+        assert st.complete < 119
+    else:
+        assert st.complete <= st.acked <= 150
+
+
+def test_stray_ok_cannot_overrun_and_the_job_completes(tmp_path):
+    # One line of the buffer is kept in reserve, so a spurious ok (which frees a line's credit
+    # too early) never overruns GRBL's ring; the extra ok shows at the end as a warning.
+    lines = cnc_lines(800)
+    for _ in range(3):
+        emu = grbl(speed=150.0, faults=Faults(stray_ok_after=100))
+        res, stop = run(emu, write(tmp_path, lines), "grbl")
+        assert stop is None, stop
+        assert emu.overruns == 0
+        assert emu.executed == expected(lines, "grbl")
+        assert any("no line outstanding" in w for w in res.warnings)
+
+
+def test_lost_line_is_noticed_and_not_counted_complete(tmp_path):
+    lines = cnc_lines(300)
+    path = write(tmp_path, lines)
+    emu = grbl(speed=150.0, faults=Faults(drop_line=250))   # file line 249 never arrives
+    res, stop = run(emu, path, "grbl", options={"stall_s": 0.3})
+    assert stop is not None and "lost" in str(stop)
+    st = jr.read(path.with_name("job.nc.journal"))
+    assert st.complete < 249
+    _truthful(emu, lines, st.complete)
+
+
+def test_check_pass_finds_the_error_before_anything_moves(tmp_path):
+    lines = cnc_lines(300)
+    lines[200] = "G1 X5 Q3"
+    emu = grbl(speed=50.0)
+    res, stop = run(emu, write(tmp_path, lines), "grbl", check=True)
+    assert stop is not None and stop.line == 201 and "check pass" in str(stop)
+    assert emu.executed == [] and emu.checked[:200] == expected(lines[:200], "grbl")
+
+
+def test_check_pass_then_the_real_run(tmp_path):
+    lines = cnc_lines(300)
+    emu = grbl(speed=150.0)
+    res, stop = run(emu, write(tmp_path, lines), "grbl", check=True)
+    assert stop is None and res.checked
+    assert emu.checked == expected(lines, "grbl")
+    assert emu.executed == expected(lines, "grbl")
+
+
+def _tail_after_cancel(emu) -> bytes:
+    wire = bytes(emu.received)
+    return wire[wire.index(b"!"):]
+
+
+def test_cancel_hook_holds_resets_and_stops_the_spindle(tmp_path):
+    lines = cnc_lines(3000)
+    path = write(tmp_path, lines)
+    emu = grbl(speed=5.0)
+    cancel = Cancel()
+    threading.Timer(0.6, cancel.cancel).start()
+    res, stop = run(emu, path, "grbl", cancel=cancel)
+    assert stop is not None and stop.cancelled
+    tail = _tail_after_cancel(emu).replace(b"?", b"")
+    assert tail == b"!\x18M5\n"                          # hold, then reset, then spindle off
+    ev = emu.events
+    assert ev.index("hold") < ev.index("reset")
+    assert emu.spindle == "M5" and emu.state != "Run"
+    st = jr.read(path.with_name("job.nc.journal"))
+    assert st.records[-1]["kind"] == "cancel"
+    _truthful(emu, lines, st.complete)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signals_stop_the_machine_safely(tmp_path, sig):
+    lines = cnc_lines(3000)
+    emu = grbl(speed=5.0)
+    threading.Timer(0.6, lambda: os.kill(os.getpid(), sig)).start()
+    res, stop = run(emu, write(tmp_path, lines), "grbl")
+    assert stop is not None and stop.cancelled and sig.name in str(stop)
+    assert _tail_after_cancel(emu).replace(b"?", b"") == b"!\x18M5\n"
+    assert emu.spindle == "M5"
+
+
+def test_resume_after_dropped_link_runs_the_same_program(tmp_path):
+    lines = cnc_lines(1500)
+    path = write(tmp_path, lines)
+    emu1 = grbl(speed=100.0, faults=Faults(vanish_after=700))
+    res, stop = run(emu1, path, "grbl")
+    assert stop is not None and "lost" in str(stop)
+    st = jr.read(path.with_name("job.nc.journal"))
+    c = st.complete
+    assert 0 < c < 700
+    _truthful(emu1, lines, c)
+
+    emu2 = grbl(speed=100.0)
+    res2, stop2 = run(emu2, path, "grbl", resume=True)
+    assert stop2 is None, stop2
+    assert res2.resumed_from == c
+    rest = expected(lines[c:], "grbl")
+    pre = emu2.executed[: len(emu2.executed) - len(rest)]
+    assert emu2.executed[len(pre):] == rest
+    # the safe restart: modes, retract, spindle, travel, plunge — in that order
+    assert pre[0] == "G21G90G54G17G94" and pre[1] == "G0Z5"
+    assert pre[2] == "M3S12000" and pre[3].startswith("G4P")
+    assert pre[4].startswith("G0X") and pre[5].startswith("G1Z-0.5F")
+    # the whole program ran: what the first run completed plus what the second ran
+    assert expected(lines[:c], "grbl") + emu2.executed[len(pre):] == expected(lines, "grbl")
+    assert jr.read(path.with_name("job.nc.journal")).finished
+
+
+def test_refusals(tmp_path):
+    from stiacciato.errors import StiacciatoError
+    path = write(tmp_path, cnc_lines(20))
+    with pytest.raises(StiacciatoError, match="no such G-code file"):
+        send_file(tmp_path / "missing.nc", "sim://grbl")
+    with pytest.raises(StiacciatoError, match="cannot open port /dev/nonexistent-tty"):
+        send_file(path, "/dev/nonexistent-tty", "grbl")
+    with pytest.raises(StiacciatoError, match="unknown protocol 'tinyg'"):
+        send_file(path, "sim://grbl", "tinyg")
+    with pytest.raises(StiacciatoError, match="no journal"):
+        send_file(path, "sim://grbl", resume=True)
+    with pytest.raises(StiacciatoError, match="cannot open port socket://"):
+        send_file(path, "socket://127.0.0.1:9", "grbl")

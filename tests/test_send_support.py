@@ -1,0 +1,77 @@
+"""Helpers for the send tests (no tests here): G-code makers and emulator runs over a real pty."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from stiacciato.send import SendStopped, send_file
+from stiacciato.send.emulate import Faults, GrblEmulator, MarlinEmulator
+from stiacciato.send.gcode import grbl_text, marlin_text
+
+
+def cnc_lines(n: int) -> list[str]:
+    """A CNC job of `n` lines: header, short varied segments, footer; comments and spaces too."""
+    head = ["G21 (mm)", "G90", "G54", "M3 S12000", "G0 Z5", "G0 X0 Y0", "G1 Z-0.5 F300"]
+    tail = ["G0 Z5", "M5"]
+    body = []
+    for i in range(n - len(head) - len(tail)):
+        x = (i * 37) % 400 / 10.0
+        y = (i * 53) % 300 / 10.0
+        f = "" if i % 7 else " F1800"
+        body.append(f"G1 X{x:.2f} Y{y:.1f}{f}" + (" ; seg" if i % 11 == 0 else ""))
+    return head + body + tail
+
+
+def printer_lines(n: int) -> list[str]:
+    head = ["M140 S60", "M104 S200", "G28", "M190 S60", "M109 S200", "G90", "M82", "G92 E0"]
+    tail = ["M104 S0", "M140 S0"]
+    body = []
+    for i in range(n - len(head) - len(tail)):
+        body.append(f"G1 X{(i * 37) % 200 / 10:.2f} Y{(i * 53) % 200 / 10:.2f} E{i * 0.02:.3f}"
+                    + (" F2400" if i % 9 == 0 else ""))
+    return head + body + tail
+
+
+def write(tmp: Path, lines: list[str], name: str = "job.nc") -> Path:
+    p = tmp / name
+    p.write_text("\n".join(lines) + "\n")
+    return p
+
+
+def expected(lines: list[str], protocol: str) -> list[str]:
+    norm = grbl_text if protocol == "grbl" else marlin_text
+    out = [norm(x) for x in lines]
+    if protocol == "grbl":
+        out = [x.upper() for x in out]
+    return [x for x in out if x]
+
+
+def grbl(**kw: Any) -> GrblEmulator:
+    kw.setdefault("speed", 400.0)
+    emu = GrblEmulator(**kw)
+    emu.start()
+    return emu
+
+
+def marlin(**kw: Any) -> MarlinEmulator:
+    kw.setdefault("speed", 2000.0)
+    emu = MarlinEmulator(**kw)
+    emu.start()
+    return emu
+
+
+def run(emu, path: Path, protocol: str, **kw: Any):
+    """send_file against `emu`; returns (result, None) or (None, SendStopped)."""
+    opts = kw.pop("options", {})
+    if protocol == "marlin":
+        opts.setdefault("temp_poll_s", 0)
+    try:
+        return send_file(path, emu.port, protocol, options=opts, **kw), None
+    except SendStopped as stop:
+        return None, stop
+    finally:
+        emu.stop()
+
+
+__all__ = ["Faults", "cnc_lines", "printer_lines", "write", "expected", "grbl", "marlin", "run"]
