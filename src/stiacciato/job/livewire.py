@@ -204,15 +204,20 @@ def snapped_labelme(raw: dict[str, Any], snapped: dict[str, list[tuple[np.ndarra
 
 
 def write_snapped(out_dir: Path, labelme_path: Path, image_path: Path,
-                  snapped: dict[str, list[tuple[np.ndarray, np.ndarray]]]) -> Path:
-    """out/regions.snapped.json: the job's LabelMe file with livewire polygons snapped."""
+                  snapped: dict[str, list[tuple[np.ndarray, np.ndarray]]],
+                  *, final_dir: Path | None = None) -> Path:
+    """out/regions.snapped.json: the job's LabelMe file with livewire polygons snapped.
+
+    Written into `out_dir`; imagePath is relative to `final_dir` (where the build publishes it,
+    when it stages outputs elsewhere first), so LabelMe finds the painting from there.
+    """
     import json
     import os
 
     from ..files import write_json
 
     raw = json.loads(Path(labelme_path).read_text(encoding="utf-8"))
-    rel = os.path.relpath(Path(image_path).resolve(), Path(out_dir).resolve())
+    rel = os.path.relpath(Path(image_path).resolve(), Path(final_dir or out_dir).resolve())
     path = Path(out_dir) / "regions.snapped.json"
     write_json(path, snapped_labelme(raw, snapped, image_path=Path(rel).as_posix()))
     return path

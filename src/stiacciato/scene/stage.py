@@ -79,6 +79,11 @@ def run(ctx, previous: None = None) -> tuple[Heightmap, dict[str, Any]]:
         for seeds, contour in entries:
             extra += [("contour", contour), ("seeds", seeds)]
     write_image(out / "overview.png", overview.draw(job.image, hm, extra))
+    if job.annotations.get("livewire") and job.config.labelme is not None:
+        from ..job import livewire  # issue 7: the snapped polygons, openable in LabelMe
+
+        livewire.write_snapped(out, job.config.labelme, job.config.image,
+                               job.annotations["livewire"], final_dir=ctx.out_dir)
     if vp_picture is not None:
         write_image(out / "vp.png", vp_picture)
     report = dict(hm.report)
