@@ -1,6 +1,6 @@
 """Livewire on the Masolino job: figures from a few seeds, beside the hand-drawn polygons (issue 7).
 
-    .venv/bin/python bench/livewire_masolino.py [--out docs/livewire-masolino.png]
+    .venv/bin/python bench/livewire_masolino.py [--out docs/livewire-masolino.jpg]
 
 The seeds are every k-th vertex of the hand polygon in jobs/masolino/regions.json (k chosen so a
 seed falls every ~SPACING px of outline): the points an annotator would click, a fraction of the
@@ -66,7 +66,7 @@ def panel(image: np.ndarray, box, poly, colour, dots=None, title="") -> np.ndarr
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "livewire-masolino.png")
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "livewire-masolino.jpg")
     ap.add_argument("--seeds", type=Path, default=None,
                     help="also write the seeds as a LabelMe file (livewire polygons)")
     args = ap.parse_args()
