@@ -1,0 +1,165 @@
+"""Depth compression (paper section 2.7): grey G in [0, 1] -> relative relief h in [0, 1].
+
+Every operator keeps the order of depths (a monotone map) and returns h with max(h) = 1 where
+the scene has any relief, so that scaling by depth_mm meets the depth budget exactly. `linear`
+and `stiacciato` are pointwise maps of G (globally monotone); `gradient` works on the gradient
+field, so it keeps the order of every pair of neighbouring samples (the order a hand feels),
+not of arbitrary far-apart pairs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import fft
+
+from .settings import ReliefSettings
+
+
+def compress(g: np.ndarray, settings: ReliefSettings) -> np.ndarray:
+    """Apply the operator `settings.operator`; float64 out, normalised to max 1."""
+    g = np.asarray(g, dtype=np.float64)
+    if settings.operator == "linear":
+        h = linear(g)
+    elif settings.operator == "stiacciato":
+        h = stiacciato(g, settings.stiacciato.foreground, settings.stiacciato.compression)
+    elif settings.operator == "gradient":
+        h = gradient(g, settings.gradient.alpha)
+    else:  # settings.parse refuses any other name
+        raise ValueError(settings.operator)
+    return _normalise(h)
+
+
+def linear(g: np.ndarray) -> np.ndarray:
+    """h = G: the greyscale image as it is (the paper before its stiacciato step)."""
+    return np.asarray(g, dtype=np.float64).copy()
+
+
+def stiacciato(g: np.ndarray, foreground: float = 0.5, compression: float = 4.0) -> np.ndarray:
+    """Donatello's flattened relief (section 2.7): the foreground G >= f keeps its slope, what
+    lies behind it is divided by `compression`, so the background takes f/c of the depth
+    instead of f. Piecewise linear, continuous, strictly increasing."""
+    g = np.asarray(g, dtype=np.float64)
+    behind = g / compression
+    front = foreground / compression + (g - foreground)
+    return np.where(g < foreground, behind, front)
+
+
+def gradient(g: np.ndarray, alpha: float = 0.1) -> np.ndarray:
+    """Gradient-domain compression after Weyrich et al. 2007 ("Digital bas-relief from 3D
+    scenes"): attenuate gradient magnitudes with log(1 + a|g|)/a and reconstruct the surface
+    by a Neumann Poisson solve (DCT-II diagonalises the 5-point Laplacian). Large gradients —
+    the steps between regions — shrink a lot; the small, constant gradients of the perspective
+    ramps shrink little and uniformly, so ramps stay planar.
+
+    Gradients are measured in G per image size (per pixel times max(rows, columns)) so that
+    `alpha` means the same at every resolution.
+    """
+    g = np.asarray(g, dtype=np.float64)
+    rows, cols = g.shape
+    unit = float(max(rows, cols))
+    gx = np.zeros_like(g)
+    gy = np.zeros_like(g)
+    gx[:, :-1] = (g[:, 1:] - g[:, :-1]) * unit   # forward differences, zero flux at the border
+    gy[:-1, :] = (g[1:, :] - g[:-1, :]) * unit
+    mag = np.hypot(gx, gy)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        factor = np.where(mag > 0, np.log1p(alpha * mag) / (alpha * mag), 1.0)
+    gx *= factor / unit
+    gy *= factor / unit
+    # divergence by backward differences: the adjoint of the forward gradient above
+    div = gx.copy()
+    div[:, 1:] -= gx[:, :-1]
+    div += gy
+    div[1:, :] -= gy[:-1, :]
+    h = poisson_neumann(div)
+    h -= h.min()
+    background = g <= 0.0
+    if background.any():
+        # the background (G = 0) is the lowest level of the scene: pin it at 0, and clip the
+        # rest at 0 (a monotone map) so nothing sinks below it
+        h -= h[background].mean()
+        h = np.maximum(h, 0.0)
+        h[background] = 0.0
+    return keep_neighbour_order(g, h)
+
+
+def keep_neighbour_order(g: np.ndarray, h: np.ndarray, passes: int = 300) -> np.ndarray:
+    """Make h keep the order of G between every two 4-neighbours.
+
+    The attenuated field is not integrable where a step's height varies along a boundary, so
+    the least-squares surface can invert near-ties (e.g. where a wall meets the floor, G differs
+    by 1e-3). Each inverted pair is set to its mean — a local, vanishing change — in
+    checkerboard order (no sample in two pairs at once), revisiting only the samples the last
+    pass changed, until no pair is inverted or `passes` is spent (inversions left over are
+    counted by `inversions`; on large pictures they are a few, and far below 0.01 mm).
+    """
+    rows, cols = g.shape
+    gf = np.ascontiguousarray(g, dtype=np.float64).ravel()
+    hf = np.array(h, dtype=np.float64).ravel()
+    active = _inverted_samples(g, hf.reshape(rows, cols))
+    for _ in range(passes):
+        changed = []
+        for axis in (0, 1):
+            off, limit = (cols, rows - 1) if axis == 0 else (1, cols - 1)
+            for parity in (0, 1):
+                a = np.unique(np.concatenate((active, active - off)))
+                a = a[a >= 0]
+                coord = a // cols if axis == 0 else a % cols
+                a = a[(coord % 2 == parity) & (coord < limit)]
+                b = a + off
+                ga, gb, ha, hb = gf[a], gf[b], hf[a], hf[b]
+                bad = ((ga > gb) & (ha < hb)) | ((ga < gb) & (ha > hb))
+                if bad.any():
+                    a, b = a[bad], b[bad]
+                    mean = 0.5 * (ha[bad] + hb[bad])
+                    hf[a] = mean
+                    hf[b] = mean
+                    changed += [a, b]
+        if not changed:
+            break
+        active = np.unique(np.concatenate(changed))
+    return hf.reshape(rows, cols)
+
+
+def _inverted_samples(g: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """Flat indices of both samples of every inverted neighbour pair (whole-array test)."""
+    rows, cols = g.shape
+    idx = np.arange(g.size, dtype=np.int64).reshape(rows, cols)
+    found = []
+    for axis in (0, 1):
+        dg, dh = np.diff(g, axis=axis), np.diff(h, axis=axis)
+        bad = ((dg > 0) & (dh < 0)) | ((dg < 0) & (dh > 0))
+        first = idx[:-1, :] if axis == 0 else idx[:, :-1]
+        a = first[bad]
+        found += [a, a + (cols if axis == 0 else 1)]
+    return np.unique(np.concatenate(found))
+
+
+def inversions(g: np.ndarray, h: np.ndarray) -> tuple[int, float]:
+    """Neighbour pairs whose order h inverts against G: (count, largest inversion in h units)."""
+    count, worst = 0, 0.0
+    for axis in (0, 1):
+        dg, dh = np.diff(g, axis=axis), np.diff(h, axis=axis)
+        bad = ((dg > 0) & (dh < 0)) | ((dg < 0) & (dh > 0))
+        count += int(bad.sum())
+        if bad.any():
+            worst = max(worst, float(np.abs(dh[bad]).max()))
+    return count, worst
+
+
+def poisson_neumann(div: np.ndarray) -> np.ndarray:
+    """Solve lap(u) = div with zero-flux borders, mean(u) = 0, by DCT-II (O(n log n))."""
+    rows, cols = div.shape
+    d = fft.dctn(div, type=2, norm="ortho", workers=-1)
+    ky = 2.0 * np.cos(np.pi * np.arange(rows) / rows) - 2.0
+    kx = 2.0 * np.cos(np.pi * np.arange(cols) / cols) - 2.0
+    denom = ky[:, None] + kx[None, :]
+    denom[0, 0] = 1.0
+    d /= denom
+    d[0, 0] = 0.0
+    return fft.idctn(d, type=2, norm="ortho", workers=-1)
+
+
+def _normalise(h: np.ndarray) -> np.ndarray:
+    top = float(h.max()) if h.size else 0.0
+    return h / top if top > 0 else h
