@@ -24,10 +24,14 @@ def cnc_lines(n: int) -> list[str]:
 
 
 def printer_lines(n: int) -> list[str]:
-    head = ["M140 S60", "M104 S200", "G28", "M190 S60", "M109 S200", "G90", "M82", "G92 E0"]
+    head = ["M140 S60", "M104 S200", "G28", "M190 S60", "M109 S200", "G90", "M82", "G92 E0",
+            "G1 Z0.2 F600"]
     tail = ["M104 S0", "M140 S0"]
     body = []
     for i in range(n - len(head) - len(tail)):
+        if i % 100 == 99:
+            body.append(f"G1 Z{0.2 + 0.2 * (i // 100 + 1):.1f}")
+            continue
         body.append(f"G1 X{(i * 37) % 200 / 10:.2f} Y{(i * 53) % 200 / 10:.2f} E{i * 0.02:.3f}"
                     + (" F2400" if i % 9 == 0 else ""))
     return head + body + tail

@@ -1,0 +1,77 @@
+"""The journal (durable, torn-line tolerant) and the restart preamble, without a device."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from stiacciato.errors import StiacciatoError
+from stiacciato.send import gcode, journal as jr, resume
+
+from test_send_support import write
+
+
+def test_journal_records_acks_and_survives_a_torn_last_line(tmp_path):
+    j = jr.Journal(tmp_path / "a.journal", flush_s=0.0)
+    j.start(file="a.nc", sha256="x", protocol="grbl", lines=10, resume_from=None)
+    for n in range(1, 8):
+        j.ack(n, complete=max(0, n - 3))
+    j.event("lost", reason="cable", line=7)
+    j.close()
+    with open(tmp_path / "a.journal", "a") as fh:
+        fh.write('{"kind":"ack","comp')                 # killed mid-write
+    st = jr.read(tmp_path / "a.journal")
+    assert (st.acked, st.complete, st.finished, st.stop_reason) == (7, 4, False, "cable")
+    recs = [json.loads(x) for x in (tmp_path / "a.journal").read_text().splitlines()[:-1]]
+    acks = [r for r in recs if r["kind"] == "ack"]
+    assert acks[0]["first"] == 1 and acks[-1]["last"] == 7   # every acknowledgement covered
+
+
+def test_journal_resume_run_and_revision(tmp_path):
+    j = jr.Journal(tmp_path / "b.journal", flush_s=0.0)
+    j.start(protocol="grbl", resume_from=None)
+    j.ack(50, complete=30)
+    j.event("lost")
+    j.start(protocol="grbl", resume_from=30)
+    j.ack(60, complete=45)
+    j.revise_complete(31)                              # a desync: later acks not trusted
+    j.event("stop", reason="desync", line=61)
+    j.close()
+    st = jr.read(tmp_path / "b.journal")
+    assert st.runs == 2 and st.complete == 31 and st.stop_line == 61
+
+
+def test_missing_journal_is_a_refusal(tmp_path):
+    with pytest.raises(StiacciatoError, match="no journal"):
+        jr.read(tmp_path / "none.journal")
+
+
+def test_cnc_preamble_restores_modes_then_retracts_travels_plunges(tmp_path):
+    path = write(tmp_path, ["G20", "G55", "G17", "M4 S9000", "M8", "G0 Z0.2", "G0 X1 Y1",
+                            "G1 Z-0.05 F20", "G1 X2 Y1.5 F40", "G91", "G1 X0.5", "G1 Y0.25"])
+    prog = gcode.load(path, "grbl")
+    pre = [ln.text for ln in resume.cnc_preamble(prog, 12, safe_z_mm=5.08)]
+    assert pre == ["G20G90G55G17G94", "G0Z0.2", "M4S9000", "G4P3", "M8", "G0X2.5Y1.75",
+                   "G1Z-0.05F40", "F40", "G91"]
+    assert all(ln.number == 0 for ln in resume.cnc_preamble(prog, 12, 5.08))
+
+
+def test_cnc_resume_refuses_what_it_cannot_recompute(tmp_path):
+    prog = gcode.load(write(tmp_path, ["G21", "G0 X1 Y1", "G92 X0 Y0", "G1 X5 F100"]), "grbl")
+    with pytest.raises(StiacciatoError, match="cannot resume safely"):
+        resume.cnc_preamble(prog, 4, 5.0)
+
+
+def test_loading_refuses_bad_files(tmp_path):
+    p = tmp_path / "bin.nc"
+    p.write_bytes(b"G1 X1\nG1 X\xe92\n")
+    with pytest.raises(StiacciatoError, match="ASCII") as err:
+        gcode.load(p, "grbl")
+    assert err.value.line == 2
+    p.write_text("(only a comment)\n;\n%\n")
+    with pytest.raises(StiacciatoError, match="no commands"):
+        gcode.load(p, "grbl")
+    p.write_text("G1 X1*5\n")
+    with pytest.raises(StiacciatoError, match="checksum marker"):
+        gcode.load(p, "marlin")

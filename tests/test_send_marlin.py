@@ -1,0 +1,160 @@
+"""Marlin streaming against the Marlin emulator over a real pty."""
+
+from __future__ import annotations
+
+import threading
+from functools import reduce
+
+import pytest
+
+from stiacciato.errors import StiacciatoError
+from stiacciato.send import Cancel, send_file
+from stiacciato.send import journal as jr
+from stiacciato.send.gcode import marlin_checksum, marlin_frame
+from stiacciato.send.marlin import parse_temperatures
+
+from test_send_support import Faults, expected, marlin, printer_lines, run, write
+
+
+def _file_cmds(emu) -> list[str]:
+    """What the printer executed from the file (not our M110 handshake)."""
+    return [c for c in emu.executed if not c.startswith("M110")]
+
+
+def test_frame_bytes_and_checksum():
+    assert marlin_frame(1, "G1 X1") == b"N1 G1 X1*96\n"
+    assert marlin_frame(0, "M110 N0") == b"N0 M110 N0*125\n"
+    payload = b"N123 G1 X10.5 Y-3 E0.25 F1800"
+    assert marlin_checksum(payload) == reduce(lambda a, b: a ^ b, payload, 0)
+
+
+def test_wire_bytes_exactly(tmp_path):
+    emu = marlin()
+    res, stop = run(emu, write(tmp_path, ["G1 X1 ; go", "(note) G1  Y2", "M117 hello world"],
+                               "a.gcode"), "marlin")
+    assert stop is None
+    assert bytes(emu.received) == (b"N0 M110 N0*125\n" + b"N1 G1 X1*96\n"
+                                   + marlin_frame(2, "G1 Y2") + marlin_frame(3, "M117 hello world"))
+    assert emu.resends == []
+
+
+def test_10k_lines_execute_once_in_order(tmp_path):
+    lines = printer_lines(10_000)
+    emu = marlin()
+    res, stop = run(emu, write(tmp_path, lines, "p.gcode"), "marlin")
+    assert stop is None, stop
+    assert res.completed and res.lines_acked == 10_000
+    assert _file_cmds(emu) == expected(lines, "marlin")
+    assert emu.executed_n[1:] == list(range(1, 10_001))      # line numbers, no gaps, no repeats
+    assert emu.max_queue <= 1                                  # one in flight
+    assert jr.read(res.journal).finished
+
+
+@pytest.mark.parametrize("fault", [
+    Faults(garble_line=300),
+    Faults(garble_line=300, no_ok_after_resend=True),
+    Faults(drop_line=300),
+    Faults(stray_ok_after=300),
+])
+def test_recoverable_faults_complete_the_job(tmp_path, fault):
+    lines = printer_lines(800)
+    emu = marlin(faults=fault)
+    res, stop = run(emu, write(tmp_path, lines, "p.gcode"), "marlin",
+                    options={"timeout_s": 0.4})
+    assert stop is None, stop
+    cmds = _file_cmds(emu)
+    probes = [c for c in cmds if c == "M105"]          # a numbered keep-alive after a timeout
+    assert [c for c in cmds if c != "M105"] == expected(lines, "marlin")
+    assert len(probes) <= 1
+    if fault.garble_line or fault.drop_line:
+        assert emu.resends                            # it was recovered by a resend
+
+
+def test_stale_duplicate_resends_are_ignored_with_several_in_flight(tmp_path):
+    lines = printer_lines(600)
+    emu = marlin(faults=Faults(garble_line=200))
+    res, stop = run(emu, write(tmp_path, lines, "p.gcode"), "marlin", window=4)
+    assert stop is None, stop
+    assert len(set(emu.resends)) == 1 and len(emu.resends) >= 2   # one real, the rest stale
+    assert _file_cmds(emu) == expected(lines, "marlin")
+
+
+def test_gives_up_after_ten_identical_resend_requests(tmp_path):
+    lines = printer_lines(100)
+    emu = marlin(faults=Faults(always_garble_n=40))
+    path = write(tmp_path, lines, "p.gcode")
+    res, stop = run(emu, path, "marlin", options={"resend_grace_s": 0.01})
+    assert stop is not None and "10 times" in str(stop) and stop.line == 40
+    assert emu.resends.count(40) == 11
+    st = jr.read(path.with_name("p.gcode.journal"))
+    assert st.stop_reason and st.complete < 40
+    assert _file_cmds(emu)[: st.complete] == expected(lines[: st.complete], "marlin")
+
+
+@pytest.mark.parametrize("fault,kind", [(Faults(reset_after=250), "reset"),
+                                        (Faults(vanish_after=250), "lost")])
+def test_reset_or_vanished_port_stops_with_the_journal(tmp_path, fault, kind):
+    lines = printer_lines(600)
+    path = write(tmp_path, lines, "p.gcode")
+    emu = marlin(faults=fault)
+    res, stop = run(emu, path, "marlin")
+    assert stop is not None and kind in str(stop)
+    st = jr.read(path.with_name("p.gcode.journal"))
+    assert not st.finished and 0 < st.complete <= st.acked <= 250
+    assert _file_cmds(emu)[: st.complete] == expected(lines[: st.complete], "marlin")
+
+
+def test_busy_keeps_a_long_homing_alive(tmp_path):
+    lines = ["G28", "G1 X10 F3000", "G28", "G1 Y10"]
+    emu = marlin(speed=1.0, home_s=0.8, keepalive_s=0.1)
+    res, stop = run(emu, write(tmp_path, lines, "p.gcode"), "marlin",
+                    options={"timeout_s": 0.3, "long_timeout_s": 0.3})
+    assert stop is None, stop
+    assert not [w for w in res.warnings if "no answer" in w]   # busy: extended, no probe sent
+    assert _file_cmds(emu) == expected(lines, "marlin")
+
+
+def test_temperatures_are_parsed_and_shown(tmp_path):
+    assert parse_temperatures("ok T:201.3 /210.0 B:59.8 /60.0 @:127 B@:0") == {
+        "T": (201.3, 210.0), "B": (59.8, 60.0)}
+    seen = []
+    emu = marlin(speed=50.0, heat_rate_c_s=4.0)
+    lines = ["M104 S200", "M109 S200", "G1 X1"]
+    res, stop = run(emu, write(tmp_path, lines, "p.gcode"), "marlin",
+                    on_progress=lambda p: seen.append(dict(p.temperatures)))
+    assert stop is None, stop
+    temps = [t["T"] for t in seen if "T" in t]
+    assert temps and temps[-1][1] == 200.0 and temps[-1][0] > 190.0
+
+
+def test_cancel_stops_heating_and_motion(tmp_path):
+    lines = ["M104 S200", "M109 S200"] + printer_lines(400)
+    emu = marlin(speed=1.0)
+    cancel = Cancel()
+    threading.Timer(0.5, cancel.cancel).start()
+    res, stop = run(emu, write(tmp_path, lines, "p.gcode"), "marlin", cancel=cancel)
+    assert stop is not None and stop.cancelled
+    wire = bytes(emu.received)
+    assert b" M108*" in wire and b" M410*" in wire and b" M104 S0*" in wire
+    assert emu.target["T"] == 0.0
+
+
+def test_printer_resume_needs_the_flag_and_never_homes(tmp_path):
+    lines = printer_lines(900)
+    path = write(tmp_path, lines, "p.gcode")
+    emu = marlin(faults=Faults(vanish_after=500))
+    res, stop = run(emu, path, "marlin")
+    assert stop is not None
+    with pytest.raises(StiacciatoError, match="i-know-printer-resume"):
+        send_file(path, "sim://marlin", "marlin", resume=True)
+    c = jr.read(path.with_name("p.gcode.journal")).complete
+    emu2 = marlin()
+    res2, stop2 = run(emu2, path, "marlin", resume=True, printer_resume=True)
+    assert stop2 is None, stop2
+    rest = expected(lines[c:], "marlin")
+    cmds = _file_cmds(emu2)
+    pre = cmds[: len(cmds) - len(rest)]
+    assert cmds[len(pre):] == rest
+    assert not any(p.startswith("G28") for p in pre)
+    assert "M190 S60" in pre and "M109 S200" in pre and any(p.startswith("G92 E") for p in pre)
+    assert any("printer" in w for w in res2.warnings)
