@@ -29,9 +29,9 @@ def main() -> None:
 
 
 def _register() -> None:
-    from . import batch, build, check, gcode, profiles, send, vp
+    from . import batch, build, check, gcode, init, profiles, send, vp
 
-    for module in (build, check, profiles, batch, send, gcode, vp):
+    for module in (build, check, profiles, batch, send, gcode, vp, init):
         main.add_command(module.command)
     main.add_command(gcode.info_command)
 
