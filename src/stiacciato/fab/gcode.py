@@ -123,7 +123,11 @@ def tool_label(p: Pass) -> str:
 
 
 def pass_lines(p: Pass, safe_z: float, clear_z: float) -> list[str]:
-    """The moves of one pass: per run, rapid over the start, plunge at plunge feed, cut, retract."""
+    """The moves of one pass: per run, rapid over the start, plunge at plunge feed, cut, retract.
+
+    Moves that go down more steeply than 45 degrees (the vertical descents at walls) are fed at
+    the plunge rate, the rest at the cutting feed.
+    """
     t = p.tool
     feed, plunge = fmt(t.feed_mm_min), fmt(t.plunge_mm_min)
     lines: list[str] = []
@@ -133,12 +137,14 @@ def pass_lines(p: Pass, safe_z: float, clear_z: float) -> list[str]:
         xs = [fmt(v) for v in run[:, 0]]
         ys = [fmt(v) for v in run[:, 1]]
         zs = [fmt(v) for v in run[:, 2]]
+        d = np.diff(run, axis=0)
+        steep = ((d[:, 2] < 0) & (-d[:, 2] > np.hypot(d[:, 0], d[:, 1]))).tolist()
         out(f"G0 X{xs[0]} Y{ys[0]}")
         out(f"G0 Z{cz}")
         out(f"G1 Z{zs[0]} F{plunge}")
         px, py, pz = xs[0], ys[0], zs[0]
-        first = True
-        for x, y, z in zip(xs[1:], ys[1:], zs[1:]):
+        current = plunge
+        for x, y, z, down in zip(xs[1:], ys[1:], zs[1:], steep):
             words = []
             if x != px:
                 words.append("X" + x)
@@ -148,9 +154,10 @@ def pass_lines(p: Pass, safe_z: float, clear_z: float) -> list[str]:
                 words.append("Z" + z)
             if not words:
                 continue
-            if first:
-                words.append("F" + feed)
-                first = False
+            want = plunge if down else feed
+            if want != current:
+                words.append("F" + want)
+                current = want
             out(" ".join(words))
             px, py, pz = x, y, z
         out(f"G0 Z{sz}")

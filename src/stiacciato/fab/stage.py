@@ -99,10 +99,7 @@ def _fdm(ctx, solid: Any, opts: dict[str, Any]) -> tuple[Program, dict[str, Any]
     relief = getattr(solid, "relief", None)
     step = None
     if relief is not None:
-        rep = getattr(relief, "report", {}) or {}
-        for key in ("min_step_mm", "smallest_step_mm"):
-            if isinstance(rep.get(key), (int, float)):
-                step = float(rep[key])
+        step = smallest_step(getattr(relief, "report", {}) or {})
     ctx.progress("gcode: slicing with PrusaSlicer", 0.1)
     out = ctx.stage_dir / "relief.gcode"
     t0 = time.perf_counter()
@@ -112,16 +109,28 @@ def _fdm(ctx, solid: Any, opts: dict[str, Any]) -> tuple[Program, dict[str, Any]
     return Program("fdm", (out,), section), {"gcode": section}
 
 
+def smallest_step(relief_report: dict[str, Any]) -> float | None:
+    """The smallest step a hand must feel: the least min_step_mm of the relief's non-touching
+    neighbour pairs (relief stage report), None if it reports none."""
+    steps = [s.get("min_step_mm") for s in relief_report.get("steps", []) or []
+             if isinstance(s, dict) and not s.get("touching")]
+    steps = [float(v) for v in steps if isinstance(v, (int, float)) and v > 0]
+    return min(steps) if steps else None
+
+
 def _pass_time(p: Pass, safe_z: float, rapid: float) -> tuple[float, float]:
     """Path length (mm) and time (s) of a pass from its feeds: cuts, plunges, rapids."""
     t = p.tool
     length = time_s = 0.0
     last = None
     for run in p.runs:
-        cut = float(np.sum(np.linalg.norm(np.diff(run, axis=0), axis=1))) if len(run) > 1 else 0.0
-        plunge = 1.0 - float(run[0, 2]) if len(run) else 0.0
+        d = np.diff(run, axis=0)
+        seg = np.linalg.norm(d, axis=1)
+        down = (d[:, 2] < 0) & (-d[:, 2] > np.hypot(d[:, 0], d[:, 1]))   # fed at plunge rate
+        plunge = 1.0 - float(run[0, 2]) + float(seg[down].sum())
+        cut = float(seg[~down].sum())
         hop = 0.0 if last is None else float(np.hypot(*(run[0, :2] - last[:2])))
-        length += cut
+        length += cut + plunge
         time_s += cut / t.feed_mm_min * 60 + plunge / t.plunge_mm_min * 60
         time_s += (hop + 2 * safe_z) / rapid * 60
         last = run[-1]
