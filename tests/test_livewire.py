@@ -151,3 +151,40 @@ def test_refusals():
     shapes = (Shape("x", "circle", np.array([[10.0, 10.0], [20.0, 10.0]]), {"livewire": True}),)
     with pytest.raises(StiacciatoError, match="region 'x'"):
         livewire.snap_shapes(img, shapes)
+
+
+def test_build_end_to_end_with_livewire_and_auto_v(tmp_path: Path):
+    """A job with a livewire figure and `auto = true`: snapped contour, V detected, files out."""
+    from stiacciato import pipeline
+
+    from test_autovp import V, perspective
+
+    img = cv2.cvtColor(perspective(), cv2.COLOR_GRAY2BGR)
+    cv2.circle(img, (200, 380), 50, (40, 40, 200), -1)
+    cv2.imwrite(str(tmp_path / "painting.png"), img)
+    ang = np.arange(0, 2 * np.pi, 1.0)
+    seeds = np.c_[200 + 50 * np.cos(ang), 380 + 50 * np.sin(ang)].round(1).tolist()
+    lm = {"version": "5.4.1", "flags": {}, "imagePath": "painting.png", "imageData": None,
+          "imageWidth": 640, "imageHeight": 480,
+          "shapes": [{"label": "floor", "shape_type": "polygon", "flags": {},
+                      "points": [[0, 260], [639, 260], [639, 479], [0, 479]]},
+                     {"label": "figure", "shape_type": "polygon", "flags": {"livewire": True},
+                      "points": seeds}]}
+    (tmp_path / "regions.json").write_text(json.dumps(lm))
+    (tmp_path / "job.toml").write_text(
+        'image = "painting.png"\n[segmentation]\nlabelme = "regions.json"\n'
+        '[perspective]\nauto = true\n[regions.floor]\nmain = true\n'
+        '[regions.figure]\ntype = "frontal"\non = "floor"\n')
+    result = pipeline.build(tmp_path, until="heightmap")
+    out = result.out_dir
+    persp = result.report["perspective"]
+    assert persp["source"] == "detected" and persp["warnings"]
+    vx, vy = result.report["vanishing_point"]
+    assert np.hypot(vx - V[0], vy - V[1]) < 1
+    assert (out / "vp.png").is_file() and (out / "overview.png").is_file()
+    doc = json.loads((out / "regions.snapped.json").read_text())
+    assert (out / doc["imagePath"]).resolve() == (tmp_path / "painting.png").resolve()
+    figure = np.asarray(doc["shapes"][1]["points"])
+    truth = np.zeros((480, 640), np.uint8)
+    cv2.circle(truth, (200, 380), 50, 1, -1)
+    assert iou(mask_of(figure, truth.shape), truth.astype(bool)) >= 0.97
