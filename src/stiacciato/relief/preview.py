@@ -55,9 +55,11 @@ def render(z: np.ndarray, mm_per_px: float) -> np.ndarray:
     canvas[:h, :w] = top
     canvas[h + gap:, :w] = front
     canvas[:h, w + gap:] = side[:h]
-    label = f"side profiles, z x{exag:.1f}" if exag > 1.0 else "side profiles, true scale"
+    lines = ["profiles", f"z x{exag:.1f}" if exag > 1.0 else "true scale"]
     ink = np.zeros(canvas.shape, np.uint8)    # putText draws on 8-bit only: use it as a mask
-    cv2.putText(ink, label, (6, h + gap + 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, 255, 1, cv2.LINE_AA)
+    for k, text in enumerate(lines):          # in the free corner under the right profile
+        cv2.putText(ink, text, (w + gap + 4, h + gap + 16 + 16 * k), cv2.FONT_HERSHEY_SIMPLEX,
+                    0.45, 255, 1, cv2.LINE_AA)
     canvas = np.minimum(canvas, 1.0 - 0.7 * ink / 255.0)
     return canvas
 
