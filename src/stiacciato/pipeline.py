@@ -80,10 +80,14 @@ class StageContext:
 
 
 def _stages() -> list[tuple[str, ModuleType]]:
+    from .mesh import stage as solid_stage
+    from .relief import stage as relief_stage
     from .scene import stage as heightmap_stage
 
     return [
         ("heightmap", heightmap_stage),
+        ("relief", relief_stage),
+        ("solid", solid_stage),
     ]
 
 

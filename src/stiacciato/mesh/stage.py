@@ -87,14 +87,26 @@ def solidify(relief: Relief, max_error_mm: float,
     return verts, faces, report
 
 
+def _config(ctx: Any) -> Any:
+    cfg = getattr(ctx, "config", None)
+    return cfg if cfg is not None else ctx.job.config
+
+
+def fingerprint(ctx: Any) -> dict[str, Any]:
+    """What the solid reads besides the relief: the error bound (and the title in the files)."""
+    config = _config(ctx)
+    return {"max_error_mm": max_error(config.tables.get("solid"), ctx.options, file=config.path),
+            "title": config.title}
+
+
 def run(ctx: Any, relief: Relief) -> tuple[Solid, dict[str, Any]]:
-    job_file = ctx.job.config.path
-    bound = max_error(ctx.job.config.tables.get("solid"), ctx.options, file=job_file)
+    config = _config(ctx)
+    bound = max_error(config.tables.get("solid"), ctx.options, file=config.path)
     ctx.progress(f"solid: top surface within {bound:g} mm", 0.1)
     verts, faces, report = solidify(relief, bound, ctx.progress)
     stl, threemf = ctx.stage_dir / STL, ctx.stage_dir / THREEMF
     ctx.progress("solid: STL and 3MF", 0.8)
-    title = getattr(ctx.job.config, "title", None) or "stiacciato relief"
+    title = getattr(config, "title", None) or "stiacciato relief"
     export.write_stl(stl, verts, faces, name=title)
     export.write_3mf(threemf, verts, faces, title=title)
     report["files"] = [STL, THREEMF]

@@ -1,8 +1,9 @@
 """out/preview.png: the relief as a hand meets it — shaded under a raking light, so that every
 step throws a visible edge — with its side profiles (issue 3, pictures).
 
-Layout: the shaded top view; under it the profile seen from the front edge (for each column the
-highest point over all rows); right of it the profile seen from the right edge. Profiles are
+Layout: the shaded top view; right of it the side profile (the relief seen from its right edge:
+for each row the highest point over all columns, which shows how the stiacciato spends the depth
+from the foreground to the horizon); under it the section through the middle row. Both are
 drawn with the z exaggeration written beside them. 16-bit grey, like every image we write.
 """
 
@@ -46,7 +47,7 @@ def render(z: np.ndarray, mm_per_px: float) -> np.ndarray:
     top = shade(z, pitch)
     zmax = float(z.max()) if z.size else 1.0
     exag = max(1.0, PROFILE_PX / max(zmax / pitch, 1e-9))
-    front = _profile(z.max(axis=0), pitch, exag)                 # (PROFILE_PX', cols)
+    front = _profile(z[z.shape[0] // 2], pitch, exag)           # section at mid-height
     side = _profile(z.max(axis=1), pitch, exag).T[:, ::-1]     # seen from the right
     h, w = top.shape
     ph = front.shape[0]
@@ -55,7 +56,7 @@ def render(z: np.ndarray, mm_per_px: float) -> np.ndarray:
     canvas[:h, :w] = top
     canvas[h + gap:, :w] = front
     canvas[:h, w + gap:] = side[:h]
-    lines = ["profiles", f"z x{exag:.1f}" if exag > 1.0 else "true scale"]
+    lines = ["side profile,", "mid section", f"z x{exag:.1f}" if exag > 1.0 else "true scale"]
     ink = np.zeros(canvas.shape, np.uint8)    # putText draws on 8-bit only: use it as a mask
     for k, text in enumerate(lines):          # in the free corner under the right profile
         cv2.putText(ink, text, (w + gap + 4, h + gap + 16 + 16 * k), cv2.FONT_HERSHEY_SIMPLEX,

@@ -25,9 +25,26 @@ LABELS_NPY = "relief_labels.npy"
 PREVIEW_PNG = "preview.png"
 
 
+def _config(ctx: Any) -> Any:
+    """The job's configuration (ctx.config; older contexts carried it as ctx.job.config)."""
+    cfg = getattr(ctx, "config", None)
+    return cfg if cfg is not None else ctx.job.config
+
+
+def settings(ctx: Any) -> settings_mod.ReliefSettings:
+    config = _config(ctx)
+    return settings_mod.parse(config.tables.get("relief"), ctx.options, file=config.path)
+
+
+def fingerprint(ctx: Any) -> dict[str, Any]:
+    """What the relief reads besides the heightmap: [relief] + overrides, and the profile."""
+    p = ctx.profile
+    return {"settings": settings(ctx), "profile": p.values, "tactile_min_mm": p.tactile_min_mm}
+
+
 def run(ctx: Any, heightmap: Heightmap) -> tuple[Relief, dict[str, Any]]:
-    job_file = ctx.job.config.path
-    cfg = settings_mod.parse(ctx.job.config.tables.get("relief"), ctx.options, file=job_file)
+    job_file = _config(ctx).path
+    cfg = settings(ctx)
     profile = ctx.profile
     size = scale.fit(heightmap.g.shape, cfg, profile, file=job_file)
     ctx.progress(f"relief: {cfg.operator} compression", 0.1)
@@ -60,7 +77,7 @@ def run(ctx: Any, heightmap: Heightmap) -> tuple[Relief, dict[str, Any]]:
         "lifts_mm": lifts,
         "order_inversions": {"pairs": inv_count, "largest_mm": inv_worst * size.depth_mm},
         "names": list(names),
-        "steps": tactile.report(enforced.steps, all_names, tmin),
+        "steps": tactile.report(enforced.steps, all_names, tmin, enforced.declared),
         "files": [RELIEF_NPY, LABELS_NPY, PREVIEW_PNG],
     }
     relief = Relief(z=z, mm_per_px=size.mm_per_px, base_mm=size.base_mm,

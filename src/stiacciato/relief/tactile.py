@@ -5,8 +5,17 @@ where one stands in front of the other.
 A step is measured across every pair of 4-neighbouring samples with different labels (the
 background, label 0, is a region too). For each pair of regions the front one is the one higher
 on average along their shared boundary; the step is front minus back, its smallest value must
-reach the profile's minimum. Touching pairs (slave `on` master) are exempt: they meet by
-construction (step 0 at the contact) and their step only grows from there.
+reach the profile's minimum. Pairs that meet are exempt where they meet:
+
+- touching pairs (slave `on` master): they meet by construction (step 0 at the contact) and
+  their step only grows from there;
+- two regions of the same touching tree whose planes intersect on their shared boundary (an
+  arcade lying in a wall that stands on the floor meets the floor; a roundel painted on the back
+  wall is level with it): somewhere along the boundary their step is no larger than the two
+  regions' own slopes across one sample, i.e. the surfaces are continuous there.
+
+Regions of different trees (a flying bird, a doorway with a given grey) never count as meeting:
+a constant lift can always separate them, so they are held to the limit everywhere.
 """
 
 from __future__ import annotations
@@ -47,7 +56,7 @@ class Steps:
     min_mm: np.ndarray
     max_mm: np.ndarray
     samples: np.ndarray
-    touching: np.ndarray   # bool
+    touching: np.ndarray   # bool: exempt, the two meet (touching, or continuous somewhere)
 
 
 def find_pairs(labels: np.ndarray) -> Pairs:
@@ -72,9 +81,10 @@ def find_pairs(labels: np.ndarray) -> Pairs:
 
 
 def measure(z: np.ndarray, pairs: Pairs, touching: np.ndarray,
-            front_lo: np.ndarray | None = None) -> Steps:
+            front_lo: np.ndarray | None = None, sizes: np.ndarray | None = None) -> Steps:
     """Steps of surface `z` (mm) for every pair; `front_lo` fixes which side is in front
-    (default: the side higher on average along the boundary)."""
+    (default: the side higher on average along the boundary; where the two are level, the
+    smaller region, as a roundel lies on its wall — `sizes` are the samples per label)."""
     if len(pairs) == 0:
         e = np.zeros(0)
         return Steps(e.astype(np.int64), e.astype(np.int64), e, e, e.astype(np.int64),
@@ -85,8 +95,14 @@ def measure(z: np.ndarray, pairs: Pairs, touching: np.ndarray,
     dmax = np.maximum.reduceat(d, pairs.starts)
     n = np.diff(np.append(pairs.starts, d.size))
     if front_lo is None:
-        # the background (label 0) is the base: it is never in front
-        front_lo = (np.add.reduceat(d, pairs.starts) / n >= 0) & (pairs.lo != 0)
+        mean = np.add.reduceat(d, pairs.starts) / n
+        level = np.abs(mean) <= TOL_MM
+        if sizes is not None:
+            smaller_lo = sizes[pairs.lo] <= sizes[pairs.hi]
+        else:
+            smaller_lo = np.ones_like(level)
+        front_lo = np.where(level, smaller_lo, mean > 0)
+        front_lo &= pairs.lo != 0       # the background (label 0) is the base: never in front
     return Steps(front=np.where(front_lo, pairs.lo, pairs.hi),
                  back=np.where(front_lo, pairs.hi, pairs.lo),
                  min_mm=np.where(front_lo, dmin, -dmax),
@@ -101,6 +117,49 @@ def touching_mask(pairs: Pairs, heightmap: Heightmap) -> np.ndarray:
                      for lo, hi in zip(pairs.lo, pairs.hi)], dtype=bool)
 
 
+def tree_roots(heightmap: Heightmap) -> np.ndarray:
+    """Per label index (0 = background), the root of its touching tree (follow `master`)."""
+    index = {p.label: p.index for p in heightmap.planes}
+    master = np.arange(len(heightmap.planes) + 1)
+    for p in heightmap.planes:
+        if p.master is not None and p.master in index:
+            master[p.index] = index[p.master]
+    root = master.copy()
+    for _ in range(len(root)):          # pointer jumping; trees are acyclic (scene stage)
+        nxt = root[root]
+        if np.array_equal(nxt, root):
+            break
+        root = nxt
+    return root
+
+
+def region_slopes(z: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Per label index, the largest |dz| between two 4-neighbouring samples inside it (mm)."""
+    k = int(labels.max(initial=0)) + 1
+    out = np.zeros(k)
+    z = np.asarray(z, dtype=np.float64)
+    for dz, la, lb in ((np.abs(np.diff(z, axis=1)), labels[:, :-1], labels[:, 1:]),
+                       (np.abs(np.diff(z, axis=0)), labels[:-1, :], labels[1:, :])):
+        same = la == lb
+        np.maximum.at(out, la[same], dz[same])
+    return out
+
+
+def meeting_mask(z: np.ndarray, pairs: Pairs, heightmap: Heightmap) -> np.ndarray:
+    """Pairs exempt from the limit: touching, or same tree with continuous surfaces somewhere
+    on the shared boundary (the smallest |step| within both regions' one-sample slopes)."""
+    touching = touching_mask(pairs, heightmap)
+    if len(pairs) == 0:
+        return touching
+    roots = tree_roots(heightmap)
+    slopes = region_slopes(z, heightmap.labels)
+    zf = np.asarray(z, dtype=np.float64).ravel()
+    absmin = np.minimum.reduceat(np.abs(zf[pairs.a] - zf[pairs.b]), pairs.starts)
+    same_tree = (roots[pairs.lo] == roots[pairs.hi]) & (pairs.lo != 0)
+    meets = same_tree & (absmin <= slopes[pairs.lo] + slopes[pairs.hi] + TOL_MM)
+    return touching | meets
+
+
 def offenders(steps: Steps, tmin: float) -> np.ndarray:
     """Indices of the non-touching pairs whose smallest step is below `tmin`."""
     return np.flatnonzero(~steps.touching & (steps.min_mm < tmin - TOL_MM))
@@ -112,6 +171,7 @@ class Enforced:
     steps: Steps
     scale: float             # factor applied to the compressed relief to keep the budget
     lifts_mm: np.ndarray     # per label index (0 = background), constant offset added
+    declared: np.ndarray     # per pair: declared touching (`on`), a subset of steps.touching
 
 
 def enforce(z_rel: np.ndarray, base_mm: float, depth_mm: float, heightmap: Heightmap,
@@ -126,8 +186,9 @@ def enforce(z_rel: np.ndarray, base_mm: float, depth_mm: float, heightmap: Heigh
     labels = heightmap.labels
     names = (BACKGROUND,) + heightmap.names
     pairs = find_pairs(labels)
-    touching = touching_mask(pairs, heightmap)
-    steps = measure(z_rel, pairs, touching)
+    touching = meeting_mask(z_rel, pairs, heightmap)
+    sizes = np.bincount(labels.ravel(), minlength=len(names))
+    steps = measure(z_rel, pairs, touching, sizes=sizes)
     front_lo = steps.front == pairs.lo
     bad = offenders(steps, tmin)
     lifts = np.zeros(len(names))
@@ -173,7 +234,8 @@ def enforce(z_rel: np.ndarray, base_mm: float, depth_mm: float, heightmap: Heigh
         raise StiacciatoError(
             f"steps below the {tmin:g} mm minimum relief after lifting: "
             f"{_describe(final, still, names)}", file=file)
-    return Enforced(z=z, steps=final, scale=scale, lifts_mm=lifts)
+    return Enforced(z=z, steps=final, scale=scale, lifts_mm=lifts,
+                    declared=touching_mask(pairs, heightmap))
 
 
 def _master_edges(heightmap: Heightmap) -> list[tuple[int, int, float]]:
@@ -217,8 +279,10 @@ def _describe(steps: Steps, idx: np.ndarray, names: tuple[str, ...]) -> str:
                      f"{steps.min_mm[i]:.3f} mm" for i in idx)
 
 
-def report(steps: Steps, names: tuple[str, ...], tmin: float) -> list[dict[str, Any]]:
-    """Every neighbour pair's smallest and largest step (issue 3), front first."""
+def report(steps: Steps, names: tuple[str, ...], tmin: float,
+           declared: np.ndarray | None = None) -> list[dict[str, Any]]:
+    """Every neighbour pair's smallest and largest step (issue 3), front first. `touching`:
+    declared `on`; `meets`: exempt from the limit (touching, or continuous somewhere)."""
     rows = []
     for i in range(steps.front.size):
         rows.append({
@@ -226,7 +290,8 @@ def report(steps: Steps, names: tuple[str, ...], tmin: float) -> list[dict[str, 
             "min_step_mm": round(float(steps.min_mm[i]), 4),
             "max_step_mm": round(float(steps.max_mm[i]), 4),
             "samples": int(steps.samples[i]),
-            "touching": bool(steps.touching[i]),
+            "touching": bool(declared[i]) if declared is not None else bool(steps.touching[i]),
+            "meets": bool(steps.touching[i]),
             "ok": bool(steps.touching[i] or steps.min_mm[i] >= tmin - TOL_MM),
         })
     return rows
