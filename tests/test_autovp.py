@@ -101,7 +101,8 @@ def test_for_job_modes():
     with pytest.raises(StiacciatoError):
         autovp.for_job(blank, (), None, True)
     v, section, pic = autovp.for_job(blank, (), (5.0, 5.0), False)    # annotation stands
-    assert v is None and pic is None and "automatic vanishing point" in section["warnings"][0]
+    assert v is None and pic is None and not section["warnings"]
+    assert "no vanishing point" in section["detector"]
 
 
 def test_york_sample_image():

@@ -405,7 +405,8 @@ def for_job(
     With `auto` or nothing given, the detected V is the one to use and the report warns that it
     was guessed from the picture; a refusal then is the build's error. Otherwise the detector
     only checks the annotation: it warns when the two differ by more than `disagree_px`, and a
-    refusal is a note, never an error (the annotation stands).
+    refusal is a note in the report (`detector`), neither an error nor a warning: the annotation
+    stands, and a picture without detectable lines is no reason to doubt it.
     """
     use = auto or point is None
     try:
@@ -413,7 +414,7 @@ def for_job(
     except StiacciatoError as err:
         if use and point is None:
             raise
-        return None, {"detected": None, "warnings": [f"automatic vanishing point: {err}"]}, None
+        return None, {"detected": None, "detector": err.message, "warnings": []}, None
     section: dict[str, Any] = {"detected": found.as_dict()}
     warnings: list[str] = []
     x, y = found.point
