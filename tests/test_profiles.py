@@ -1,0 +1,67 @@
+"""Machine profiles: every shipped one loads; unknown keys and impossible values are refused."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from stiacciato import profiles
+from stiacciato.errors import StiacciatoError
+
+SHIPPED = {"prusa-mk4": "fdm", "ender-3": "fdm", "marlin-printer": "fdm", "grbl-router": "cnc",
+           "polyjet": "mesh"}
+
+
+def test_shipped_profiles_load_with_their_figures():
+    names = {p.stem for p in profiles.available()}
+    assert set(SHIPPED) <= names
+    for name, kind in SHIPPED.items():
+        p = profiles.load(name)
+        assert p.kind == kind
+        assert p.min_relief_mm == pytest.approx(0.4)          # the paper, section 2.7
+        assert p.tactile_min_mm >= 0.4
+        assert p.max_span_mm > 0
+    assert profiles.load("prusa-mk4").work_area_mm == (250.0, 210.0, 220.0)
+    assert profiles.load("ender-3").work_area_mm[:2] == (220.0, 220.0)
+    router = profiles.load("grbl-router")
+    assert {t.shape for t in router.cnc.tools} == {"flat", "ball", "v"}
+    assert router.serial.protocol == "grbl"
+    assert profiles.load("marlin-printer").serial.protocol == "marlin"
+    x, y, _ = profiles.load("polyjet").work_area_mm
+    assert x >= 460 and y >= 240                              # the paper's Fig. 8 model fits
+
+
+def test_fdm_tactile_minimum_spans_two_layers(tmp_path: Path):
+    path = tmp_path / "thick.toml"
+    path.write_text('kind = "fdm"\nwork_area_mm = [200, 200, 200]\n'
+                    '[fdm]\nnozzle_mm = 0.6\nlayer_height_mm = 0.3\n')
+    assert profiles.load(path).tactile_min_mm == pytest.approx(0.6)
+
+
+@pytest.mark.parametrize("text, words", [
+    ('kind = "fdm"\nwork_area_mm = [200, 200, 200]\ncolour = "red"\n'
+     '[fdm]\nnozzle_mm = 0.4\nlayer_height_mm = 0.2\n', "unknown key 'colour'"),
+    ('kind = "mesh"\nwork_area_mm = [200, 200]\n', "work_area_mm"),
+    ('kind = "mesh"\nwork_area_mm = [200, 200, 200]\nmin_relief_mm = -0.4\n', "min_relief_mm"),
+    ('kind = "laser"\nwork_area_mm = [200, 200, 200]\n', "kind must be"),
+    ('kind = "fdm"\nwork_area_mm = [200, 200, 200]\n[fdm]\nnozzle_mm = 0.4\n'
+     'layer_height_mm = 0.5\n', "thicker than the nozzle"),
+])
+def test_bad_profiles_are_refused(tmp_path: Path, text: str, words: str):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(StiacciatoError, match=words) as err:
+        profiles.load(path)
+    assert "bad.toml" in str(err.value)
+
+
+def test_profiles_command_lists_every_profile():
+    from stiacciato.cli import main
+
+    result = CliRunner().invoke(main, ["profiles", "--plain"])
+    assert result.exit_code == 0, result.output
+    for name in SHIPPED:
+        assert name in result.output
+    assert "250 x 210 x 220" in result.output

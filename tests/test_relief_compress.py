@@ -1,0 +1,78 @@
+"""Depth-compression operators (paper 2.7, Weyrich et al. 2007): monotone, depth budget met."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from stiacciato.relief import compress
+from stiacciato.relief.settings import ReliefSettings, Stiacciato, parse
+
+import synth_scene
+
+OPERATORS = ("linear", "stiacciato", "gradient")
+
+
+def _neighbour_inversions(g: np.ndarray, h: np.ndarray) -> int:
+    return compress.inversions(g, h)[0]
+
+
+@pytest.mark.parametrize("operator", OPERATORS)
+def test_operator_is_monotone_and_meets_the_budget(operator: str):
+    hm = synth_scene.piazza()
+    g = hm.g.astype(np.float64)
+    h = compress.compress(g, parse({"operator": operator}))
+    assert h.dtype == np.float64
+    assert h.min() >= 0.0
+    assert h.max() == pytest.approx(1.0)                 # the nearest point uses the whole depth
+    assert np.all(h[g == 0] == 0.0)                      # the background stays at the base
+    assert _neighbour_inversions(g, h) == 0              # the order a hand feels is kept
+    if operator != "gradient":                           # pointwise maps: globally monotone
+        order = np.argsort(g.ravel(), kind="stable")
+        assert np.all(np.diff(h.ravel()[order]) >= -1e-12)
+    depth = 7.5
+    z = depth * h
+    assert z.max() == pytest.approx(depth) and z.min() >= 0.0
+
+
+def test_stiacciato_keeps_the_foreground_and_shrinks_the_background():
+    g = np.linspace(0.0, 1.0, 1001)[None, :]
+    st = compress.stiacciato(g, foreground=0.6, compression=4.0)
+    slope = np.diff(st[0]) / np.diff(g[0])
+    assert np.allclose(slope[g[0, :-1] >= 0.6 + 1e-9], 1.0)           # foreground keeps depth
+    assert np.allclose(slope[g[0, 1:] <= 0.6 - 1e-9], 0.25)           # background / 4
+    assert np.all(np.diff(st[0]) > 0)
+
+
+def test_gradient_shrinks_steps_more_than_ramps():
+    """A ramp and a step of the same height: after gradient compression the ramp keeps most of
+    its rise relative to the step (steps between layers shrink, ramps keep their shape)."""
+    rows, cols = 40, 200
+    g = np.zeros((rows, cols))
+    g[:, 20:100] = np.linspace(0.0, 0.4, 80)[None, :]    # a ramp rising 0.4
+    g[:, 100:] = 0.8                                     # a step of 0.4 at column 100
+    h = compress.gradient(g, alpha=0.1)
+    ramp_rise = h[20, 99] - h[20, 20]
+    step = h[20, 100] - h[20, 99]
+    assert ramp_rise > 0 and step > 0
+    assert ramp_rise / step > 3.0                        # was 0.4 / 0.4 = 1 before
+    ramp = h[20, 25:95]
+    assert np.allclose(np.diff(ramp), np.diff(ramp).mean(), rtol=0.05)   # still a straight ramp
+    assert _neighbour_inversions(g, h) == 0
+
+
+def test_poisson_solver_inverts_the_laplacian():
+    rng = np.random.default_rng(1)
+    u = rng.standard_normal((30, 40))
+    u -= u.mean()
+    lap = np.zeros_like(u)
+    p = np.pad(u, 1, mode="edge")                        # zero-flux borders
+    lap = p[:-2, 1:-1] + p[2:, 1:-1] + p[1:-1, :-2] + p[1:-1, 2:] - 4 * u
+    assert np.allclose(compress.poisson_neumann(lap), u, atol=1e-9)
+
+
+def test_settings_defaults():
+    s = parse(None)
+    assert s.operator == "stiacciato" and s.lift is True
+    assert s.stiacciato == Stiacciato()
+    assert isinstance(s, ReliefSettings)

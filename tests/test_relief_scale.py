@@ -1,0 +1,105 @@
+"""Size, depth and base: the default fills machine and arms; too big says by how much."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from stiacciato import profiles
+from stiacciato.errors import StiacciatoError
+from stiacciato.relief import scale, stage
+from stiacciato.relief.settings import parse
+
+import synth_scene
+
+
+def test_default_size_fills_the_work_area_keeping_the_aspect():
+    prusa = profiles.load("prusa-mk4")                        # 250 x 210
+    s = scale.fit((301, 401), parse({}), prusa)               # 400 x 300 sample pitches
+    assert s.width_mm == pytest.approx(250.0)
+    assert s.height_mm == pytest.approx(187.5)
+    s = scale.fit((401, 301), parse({}), prusa)               # portrait: the height binds
+    assert s.height_mm == pytest.approx(210.0)
+    assert s.width_mm == pytest.approx(157.5)
+
+
+def test_default_size_clamps_to_the_arms_span():
+    router = profiles.load("grbl-router")                    # 600 x 400 area, span 600
+    wide = scale.fit((101, 1001), parse({}), router)
+    assert wide.width_mm == pytest.approx(600.0)
+    import dataclasses
+    small_span = dataclasses.replace(router, max_span_mm=450.0)
+    s = scale.fit((101, 1001), parse({}), small_span)
+    assert s.width_mm == pytest.approx(450.0)
+    assert s.limit.startswith("max_span_mm")
+
+
+def test_size_larger_than_the_machine_is_refused_with_the_excess():
+    prusa = profiles.load("prusa-mk4")
+    with pytest.raises(StiacciatoError, match=r"width 300.00 mm is 50.00 mm over the prusa-mk4"):
+        scale.fit((301, 401), parse({"width_mm": 300}), prusa, file="job.toml")
+    import dataclasses
+    big = dataclasses.replace(profiles.load("polyjet"), work_area_mm=(1000.0, 1000.0, 200.0))
+    with pytest.raises(StiacciatoError, match=r"is 40.00 mm over max_span_mm"):
+        scale.fit((101, 101), parse({"width_mm": 640}), big)
+
+
+def test_depth_beyond_the_stock_is_refused():
+    router = profiles.load("grbl-router")                    # 20 mm stock
+    with pytest.raises(StiacciatoError, match="over the grbl-router stock thickness"):
+        scale.fit((101, 101), parse({"depth_mm": 18, "base_mm": 3}), router)
+
+
+@pytest.mark.parametrize("table, words", [
+    ({"depth_mm": -2.0}, "depth_mm must be positive"),
+    ({"base_mm": 0}, "base_mm must be positive"),
+    ({"dept_mm": 5}, "unknown key 'dept_mm'"),
+    ({"operator": "cubic"}, "operator must be one of"),
+    ({"width_mm": 100, "height_mm": 80}, "not both"),
+    ({"stiacciato": {"foreground": 1.5}}, "stiacciato.foreground"),
+    ({"stiacciato": {"hardness": 2}}, "unknown key 'stiacciato.hardness'"),
+    ({"stiacciato": {"compression": 0.5}}, "compression must be >= 1"),
+    ({"lift": "yes"}, "lift must be true or false"),
+])
+def test_bad_relief_tables_are_refused(table, words):
+    with pytest.raises(StiacciatoError, match=words) as err:
+        parse(table, file=Path("jobs/x/job.toml"))
+    assert str(err.value).startswith("jobs/x/job.toml: [relief]")
+
+
+def test_depth_below_the_minimum_relief_is_refused():
+    with pytest.raises(StiacciatoError, match="below the prusa-mk4 minimum perceivable relief"):
+        scale.fit((101, 101), parse({"depth_mm": 0.3}), profiles.load("prusa-mk4"))
+
+
+def test_cli_options_override_the_table():
+    s = parse({"depth_mm": 5.0, "operator": "linear"},
+              {"depth_mm": 7.0, "operator": None, "lift": False})
+    assert s.depth_mm == 7.0 and s.operator == "linear" and s.lift is False
+
+
+def _ctx(tmp_path: Path, table: dict, profile: str = "prusa-mk4"):
+    cfg = SimpleNamespace(path=tmp_path / "job.toml", tables={"relief": table}, title="t")
+    return SimpleNamespace(config=cfg, profile=profiles.load(profile), options={},
+                           stage_dir=tmp_path, out_dir=tmp_path,
+                           progress=lambda m, f=None: None)
+
+
+def test_stage_writes_float32_mm_and_loads_back(tmp_path: Path):
+    import json
+
+    hm = synth_scene.piazza()
+    relief, section = stage.run(_ctx(tmp_path, {"width_mm": 200.0, "depth_mm": 6.0}), hm)
+    assert relief.z.dtype == np.float32
+    assert relief.width_mm == pytest.approx(200.0)
+    assert relief.z.min() == pytest.approx(3.0)              # background on the base
+    assert relief.z.max() == pytest.approx(9.0, abs=1e-5)    # base + depth
+    for name in ("relief.npy", "relief_labels.npy", "preview.png"):
+        assert (tmp_path / name).is_file()
+    (tmp_path / "report.json").write_text(json.dumps(section))
+    again = stage.load(_ctx(tmp_path, {}))
+    assert np.array_equal(again.z, relief.z) and again.mm_per_px == relief.mm_per_px
+    assert again.names == relief.names
