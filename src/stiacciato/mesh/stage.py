@@ -46,6 +46,8 @@ def solidify(relief: Relief, max_error_mm: float,
                                                                      dict[str, Any]]:
     """Relief -> (vertices mm float64, faces int64, report): top, walls, back, checks."""
     timings = {}
+    if not float(np.min(relief.z)) > 0.0:
+        raise StiacciatoError("the relief reaches the back (z <= 0): a solid needs base_mm > 0")
     t0 = time.perf_counter()
     top_px, top_t = surface.delatin(relief.z, max_error_mm)
     timings["surface"] = time.perf_counter() - t0

@@ -1,0 +1,125 @@
+"""The solid: closed by construction, checked twice, exact size, within the error bound."""
+
+from __future__ import annotations
+
+import zipfile
+import xml.etree.ElementTree as ET
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from stiacciato import profiles
+from stiacciato.errors import StiacciatoError
+from stiacciato.mesh import check, export, solid, stage as mesh_stage, surface
+from stiacciato.relief import stage as relief_stage
+
+import synth_scene
+
+
+def _ctx(tmp_path: Path, relief: dict, solid_table: dict | None = None, profile="prusa-mk4"):
+    tables = {"relief": relief}
+    if solid_table is not None:
+        tables["solid"] = solid_table
+    cfg = SimpleNamespace(path=tmp_path / "job.toml", tables=tables, title="test relief")
+    return SimpleNamespace(config=cfg, profile=profiles.load(profile), options={},
+                           stage_dir=tmp_path, out_dir=tmp_path, progress=lambda m, f=None: None)
+
+
+def assert_watertight(verts: np.ndarray, faces: np.ndarray) -> None:
+    """Both checks of issue 3: manifold3d (no error, genus 0) and every edge in two faces."""
+    import manifold3d
+
+    m = manifold3d.Manifold(manifold3d.Mesh64(
+        vert_properties=np.ascontiguousarray(verts, np.float64),
+        tri_verts=np.ascontiguousarray(faces, np.uint64)))
+    assert m.status() == manifold3d.Error.NoError
+    assert m.genus() == 0
+    assert m.volume() > 0
+    und = np.sort(np.concatenate((faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]])), axis=1)
+    _, counts = np.unique(und, axis=0, return_counts=True)
+    assert np.all(counts == 2)
+
+
+@pytest.mark.parametrize("operator", ["linear", "stiacciato", "gradient"])
+def test_solid_is_watertight_exact_and_within_the_bound(tmp_path: Path, operator: str):
+    hm = synth_scene.piazza()
+    ctx = _ctx(tmp_path, {"width_mm": 200.0, "depth_mm": 8.0, "base_mm": 2.0,
+                          "operator": operator}, {"max_error_mm": 0.03})
+    relief, _ = relief_stage.run(ctx, hm)
+    sol, section = mesh_stage.run(ctx, relief)
+    rep = section["solid"]
+    assert rep["checks"]["ok"] and not rep["checks"]["repaired"]
+    # the STL as written, welded back: watertight by both checks
+    verts, faces = export.read_stl(sol.stl)
+    assert_watertight(verts, faces)
+    lo, hi = verts.min(axis=0), verts.max(axis=0)
+    assert lo == pytest.approx([0.0, 0.0, 0.0], abs=0.01)
+    assert hi[0] == pytest.approx(200.0, abs=0.01)            # the requested width
+    assert hi[1] == pytest.approx(relief.height_mm, abs=0.01)
+    assert hi[2] == pytest.approx(10.0, abs=0.01)             # base + depth
+    # the top surface within the error bound, measured independently at every sample
+    top_px = np.column_stack((sol.vertices[:, 0] / relief.mm_per_px,
+                              relief.z.shape[0] - 1 - sol.vertices[:, 1] / relief.mm_per_px,
+                              sol.vertices[:, 2]))
+    top = sol.faces[:rep["top_triangles"]]
+    assert surface.max_deviation(relief.z, top_px, top) <= 0.03 + 1e-5
+    assert rep["deviation_mm"] <= 0.03 + 1e-5
+    assert rep["volume_mm3"] > 200.0 * relief.height_mm * 2.0   # more than the base alone
+
+
+def test_3mf_is_in_millimetres_and_holds_the_same_mesh(tmp_path: Path):
+    hm = synth_scene.steps(0.2)
+    ctx = _ctx(tmp_path, {"width_mm": 60.0, "depth_mm": 4.0})
+    relief, _ = relief_stage.run(ctx, hm)
+    sol, _ = mesh_stage.run(ctx, relief)
+    with zipfile.ZipFile(sol.threemf) as zf:
+        assert {"[Content_Types].xml", "_rels/.rels", "3D/3dmodel.model"} <= set(zf.namelist())
+        root = ET.fromstring(zf.read("3D/3dmodel.model"))
+    ns = {"m": "http://schemas.microsoft.com/3dmanufacturing/core/2015/02"}
+    assert root.get("unit") == "millimeter"
+    vs = root.findall(".//m:vertex", ns)
+    ts = root.findall(".//m:triangle", ns)
+    assert len(vs) == sol.vertices.shape[0] and len(ts) == sol.faces.shape[0]
+    v = np.array([[float(e.get(k)) for k in "xyz"] for e in vs])
+    f = np.array([[int(e.get(k)) for k in ("v1", "v2", "v3")] for e in ts])
+    assert np.allclose(v, sol.vertices, atol=1e-6)
+    assert_watertight(v, f)
+
+
+def test_grid_surface_is_exact_and_delatin_is_smaller():
+    rng = np.random.default_rng(0)
+    z = np.cumsum(rng.standard_normal((60, 80)), axis=1)
+    z = (z - z.min() + 1.0).astype(np.float32)               # above the back
+    gv, gt = surface.grid(z)
+    assert surface.max_deviation(z, gv, gt) == pytest.approx(0.0, abs=1e-9)
+    dv, dt = surface.delatin(z, 0.1)
+    assert surface.max_deviation(z, dv, dt) <= 0.1 + 1e-6
+    assert dt.shape[0] < gt.shape[0]
+    verts, faces, info = solid.close(solid.to_mm(gv, 60, 0.5), gt)
+    assert check.check(verts, faces)["ok"]
+
+
+def test_a_broken_mesh_is_caught_and_repaired_or_refused():
+    hm = synth_scene.steps(0.3)
+    z = 2.0 + hm.g.astype(np.float64) * 4.0
+    v, t = surface.delatin(z, 0.05)
+    verts, faces, _ = solid.close(solid.to_mm(v, z.shape[0], 0.5), t)
+    holed = faces[1:]                                         # one triangle missing
+    res = check.check(verts, holed)
+    assert not res["ok"] and res["edge_count"]["edges_not_in_two_faces"] == 3
+    try:
+        rv, rf, rep = check.validate(verts, holed)
+    except StiacciatoError as err:                           # loud, with the figures
+        assert "not watertight" in str(err)
+    else:
+        assert rep["repaired"] and check.check(rv, rf)["ok"]
+
+
+def test_solid_table_is_checked(tmp_path: Path):
+    with pytest.raises(StiacciatoError, match="unknown key 'error'"):
+        mesh_stage.max_error({"error": 0.1}, {}, file="job.toml")
+    with pytest.raises(StiacciatoError, match="max_error_mm must be a positive"):
+        mesh_stage.max_error({"max_error_mm": -1}, {})
+    assert mesh_stage.max_error({"max_error_mm": 0.1}, {"max_error_mm": 0.02}) == 0.02
