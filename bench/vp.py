@@ -57,8 +57,13 @@ def main() -> int:
 
     errors = np.array([row["error_px"] for row in rows])
     secs = np.array([row["seconds"] for row in rows if row["seconds"] is not None])
+    answered = errors[np.isfinite(errors)]
     summary = {
         "images": len(rows),
+        "answered": int(answered.size),
+        "answered_median_px": float(np.median(answered)) if answered.size else None,
+        "answered_p90_px": float(np.percentile(answered, 90)) if answered.size else None,
+        "answered_within_10px": float(np.mean(answered <= 10.0)) if answered.size else None,
         "median_px": float(np.median(errors)),
         "p90_px": float(np.percentile(errors, 90, method="higher")),
         "refused": int(np.sum(~np.isfinite(errors))),
@@ -70,11 +75,22 @@ def main() -> int:
           f"{100 * summary['within_10px']:.0f} %, {summary['refused']} refused, "
           f"{summary['seconds_per_image']:.2f} s/image")
 
+    if answered.size:
+        print(f"  over the {answered.size} answered: median {summary['answered_median_px']:.2f} px, "
+              f"90th percentile {summary['answered_p90_px']:.2f} px, within 10 px "
+              f"{100 * summary['answered_within_10px']:.0f} %")
+
     if PERUGINO.is_file():
         try:
             r = autovp.detect(read_image(PERUGINO))
         except StiacciatoError as err:
             print(f"Perugino, Delivery of the Keys: refused: {err}")
+            r = autovp.detect(read_image(PERUGINO), max_nfa=float("inf"), min_directions=0)
+            e = float(np.hypot(r.point[0] - PERUGINO_V[0], r.point[1] - PERUGINO_V[1]))
+            print(f"  (its best candidate, were it not refused: ({r.point[0]:.1f}, "
+                  f"{r.point[1]:.1f}), {e:.2f} px from the teacher's)")
+            summary["perugino"] = {"refused": str(err), "unrefused_point": r.point,
+                                   "unrefused_error_px": e}
             r = None
     if PERUGINO.is_file() and r is not None:
         e = float(np.hypot(r.point[0] - PERUGINO_V[0], r.point[1] - PERUGINO_V[1]))

@@ -347,6 +347,8 @@ def draw(image: np.ndarray, result: AutoVP, *, other: tuple[float, float] | None
     """
     grey = _grey(image)
     h, w = grey.shape
+    if other is not None and not (-w <= other[0] <= 2 * w and -h <= other[1] <= 2 * h):
+        other = None                # too far out to draw without a canvas of absurd size
     pts = [result.point] + ([other] if other is not None else [])
     xs = [0.0, w - 1.0] + [p[0] for p in pts]
     ys = [0.0, h - 1.0] + [p[1] for p in pts]
