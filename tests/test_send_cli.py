@@ -26,6 +26,13 @@ def test_dry_run_grbl_and_marlin(tmp_path):
     assert not (tmp_path / "p.gcode.journal").exists()
 
 
+def test_profile_supplies_the_protocol(tmp_path):
+    nc = write(tmp_path, cnc_lines(100))
+    r = _run(str(nc), "--port", "sim://grbl?speed=2000", "--profile", "grbl-router", "-q")
+    assert r.exit_code == 0, r.output
+    assert "to grbl" in r.output
+
+
 def test_check_and_resume_flags(tmp_path):
     nc = write(tmp_path, cnc_lines(300))
     r = _run(str(nc), "--port", "sim://grbl?speed=2000&vanish_after=150", "-q")
@@ -45,6 +52,7 @@ def test_refusals_are_one_line_exit_2(tmp_path):
         ([str(nc), "--port", "sim://cnc"], "unknown emulator"),
         ([str(nc), "--port", "sim://grbl", "--resume"], "no journal"),
         ([str(nc), "--port", "sim://grbl", "--profile", "no-such-machine"], "no profile"),
+        ([str(nc), "--port", "sim://marlin", "--profile", "grbl-router"], "emulates marlin"),
     ]
     for args, text in cases:
         r = _run(*args, "-q")

@@ -71,11 +71,14 @@ def test_recoverable_faults_complete_the_job(tmp_path, fault):
 
 
 def test_stale_duplicate_resends_are_ignored_with_several_in_flight(tmp_path):
-    lines = printer_lines(600)
-    emu = marlin(faults=Faults(garble_line=200))
+    # The first burst (N1..N4) is written at once; N1 arrives garbled, so N2..N4 each draw
+    # another `Resend: 1` that must not trigger a second rewind.
+    lines = printer_lines(300)
+    emu = marlin(faults=Faults(garble_line=2))
     res, stop = run(emu, write(tmp_path, lines, "p.gcode"), "marlin", window=4)
     assert stop is None, stop
-    assert len(set(emu.resends)) == 1 and len(emu.resends) >= 2   # one real, the rest stale
+    assert emu.resends == [1, 1, 1, 1]                        # one real, three stale
+    assert bytes(emu.received).count(marlin_frame(1, "M140 S60")) == 2   # rewound once
     assert _file_cmds(emu) == expected(lines, "marlin")
 
 

@@ -51,6 +51,9 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
     protocol = protocol.lower()
     if protocol not in PROTOCOLS:
         raise StiacciatoError(f"unknown protocol '{protocol}' (grbl or marlin)")
+    if port.startswith("sim://") and parse_sim(port)[0] != protocol:
+        raise StiacciatoError(f"{port.split('?')[0]} emulates {parse_sim(port)[0]}, "
+                              f"but the protocol is {protocol}")
     baud = baud or (ser.baud if ser is not None else 115200)
     rx = rx_buffer or (ser.rx_buffer if ser is not None else 128)
     dtr = dtr if dtr is not None else (ser.dtr if ser is not None else True)

@@ -128,11 +128,13 @@ class MarlinEmulator(Emulator):
             self.killed = True
             self.emit("Error:Printer halted. kill() called!")
             return
-        if cmd.text.startswith("M108"):
-            self.wait_heater = None   # emergency parser: break out of a heating wait at once
-        if cmd.text.startswith("M410"):
-            self.queue.clear()
-            self.busy_until = None
+        # The emergency parser acts on these as they arrive, ahead of the queue.
+        if cmd.text.startswith("M108") and self.wait_heater is not None and self.queue:
+            self.wait_heater = None   # break out of M109/M190: that command ends now
+            self._finish(time.monotonic())
+        if cmd.text.startswith("M410") and self.busy_until is not None and self.queue:
+            self.busy_until = None    # quick stop: the move under way is abandoned
+            self._finish(time.monotonic())
         self.queue.append(cmd)
         self.max_queue = max(self.max_queue, len(self.queue))
         self.log.append(cmd.text)
