@@ -76,6 +76,13 @@ def find_jobs(paths: Iterable[str | Path]) -> list[Path]:
     return unique
 
 
+def _single_threaded() -> None:
+    """Each worker is one of N processes on N cores: OpenCV's own thread pool would oversubscribe."""
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
 def _build_one(job: str, until: str | None, profile: str | None, force: bool,
                events: Any) -> JobOutcome:
     from . import pipeline
@@ -124,7 +131,8 @@ def run(paths: Iterable[str | Path], *, workers: int | None = None, until: str |
     listener.start()
     outcomes: dict[str, JobOutcome] = {}
     try:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                 initializer=_single_threaded) as pool:
             pending: dict[Future, str] = {}
             todo = list(jobs)
             failed = False
