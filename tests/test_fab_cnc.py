@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import shutil
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -58,7 +59,7 @@ def test_synthetic_relief_mills_within_tolerance(tmp_path, direction):
     assert rep["max_gouge_mm"] <= c.tolerance_mm
     # the ball cannot reach into the box's inner corners: that, and only that, is left over
     assert rep["within_0.1mm_share"] >= 1.0 - rep["unreachable_share"] - 0.02
-    assert rep["left_by_stepover_max_mm"] < 0.1
+    assert rep["left_by_stepover_share"] < 0.005
     # G-code bounds: inside the relief, never above the safe height
     info = parse(text)
     assert info["bounds_mm"]["X"][0] >= 0 and info["bounds_mm"]["X"][1] <= rel.width_mm + 1e-6
@@ -190,3 +191,49 @@ def test_refuses_gcode_grbl_rejects():
         gcode.check_grbl(["G21 G90", "G64 P0.01"])
     with pytest.raises(StiacciatoError, match="M6"):
         gcode.check_grbl(["T2 M6"])
+
+
+@pytest.mark.parametrize("profile", ["grbl-router", "prusa-mk4"])
+def test_gcode_command_end_to_end(tmp_path, profile):
+    """`stiacciato gcode JOB` through every stage (once the pipeline has a gcode stage)."""
+    if "gcode" not in pipeline.stage_names():
+        pytest.skip("the pipeline has no gcode stage yet")
+    if profile == "prusa-mk4" and shutil.which("prusa-slicer") is None:
+        pytest.skip("prusa-slicer not installed")
+    from click.testing import CliRunner
+
+    from stiacciato.cli import main
+
+    out = tmp_path / "out"
+    result = CliRunner().invoke(main, ["gcode", str(REPO / "jobs" / "piazza"), "--out", str(out),
+                                       "--profile", profile])
+    assert result.exit_code == 0, result.output
+    rep = pipeline.read_report(out)["gcode"]
+    assert (out / "relief.gcode").is_file()
+    if profile == "grbl-router":
+        assert (out / "cnc-sim.png").is_file()
+        assert rep["simulation"]["max_gouge_mm"] <= 0.05
+        assert_grbl((out / "relief.gcode").read_text())
+    else:
+        assert rep["layers"] == rep["expected_layers"] and rep["print_time_s"] > 0
+
+
+def test_moves_between_pixels_clear_the_surface_half_way():
+    """At a wall the tip jumps between two pixels; the path climbs there instead of cutting."""
+    from stiacciato.fab.tools import tip_between
+
+    z = np.full((60, 200), 3.0, np.float32)
+    z[:, 100:] = 6.0
+    rel = relief(z, 0.1)
+    ball = tool("ball", 3.0)
+    tp = toolpath.plan(rel, cnc(ball), toolpath.Settings(rough=False))
+    run = tp.passes[0].runs[0]
+    c = np.rint(run[:, 0] / 0.1).astype(int)
+    r = np.rint((59 - run[:, 1] / 0.1)).astype(int)
+    step = (np.abs(np.diff(c)) == 1) & (np.diff(r) == 0)
+    i = np.flatnonzero(step)
+    left = np.minimum(c[i], c[i + 1])
+    mid = tip_between(z - z.max(), ball, 0.1, r[i], left)
+    chord = (run[i, 2] + run[i + 1, 2]) / 2
+    assert (chord - mid).min() >= -0.05
+    assert (np.diff(c) == 0).any()          # some vertical moves

@@ -56,3 +56,18 @@ def test_the_swept_tool_never_cuts_below_the_surface_it_was_compensated_for():
     for t in (tool("ball", 2.0), tool("flat", 1.0), tool("v", 2.0, angle=60.0)):
         left = sweep(compensate(z, t, MM), t, MM)
         assert (left - z).min() >= -1e-5
+
+
+def test_tip_half_way_between_pixels_over_a_spike():
+    from stiacciato.fab.tools import tip_between
+
+    z = np.zeros((41, 60), np.float32)
+    z[20, 30] = 2.0
+    radius = 1.5
+    cols = np.array([24, 27, 29, 30, 33, 45])
+    got = tip_between(z, tool("ball", 2 * radius), MM, np.full(len(cols), 20), cols)
+    for c, g in zip(cols, got):
+        d = abs(c + 0.5 - 30) * MM
+        floor = -ball_p(0.5 * MM, radius)        # the nearest flat samples are half a pixel away
+        want = max(floor, 2.0 - ball_p(d, radius)) if d <= radius else floor
+        assert g == pytest.approx(want, abs=1e-5), c

@@ -46,7 +46,7 @@ def tip_field(tp: Toolpath, runs, shape: tuple[int, int]) -> np.ndarray:
         if len(run) == 1:
             ci, ri, zi = c, r, z
         else:
-            seg = np.maximum(np.ceil(np.maximum(np.abs(np.diff(c)), np.abs(np.diff(r)))), 1)
+            seg = np.maximum(np.ceil(np.maximum(np.abs(np.diff(c)), np.abs(np.diff(r))) - 0.02), 1)
             seg = seg.astype(np.int64)
             start = np.repeat(np.arange(len(seg)), seg)
             offs = np.arange(int(seg.sum())) - np.repeat(np.cumsum(seg) - seg, seg)
@@ -88,20 +88,22 @@ def simulate(relief: Relief, tp: Toolpath, tolerance_mm: float) -> Simulation:
         unreach = (reach - target) > NEAR_MM
         report["unreachable_share"] = round(float(unreach.mean()), 4)
         report["unreachable_area_mm2"] = round(float(unreach.sum()) * mm * mm, 1)
-        report["left_by_stepover_max_mm"] = round(float(max(0.0, (machined - reach).max())), 4)
+        extra = machined - reach       # what the scan lines' spacing leaves above the reachable
+        report["left_by_stepover_max_mm"] = round(float(max(0.0, extra.max())), 4)
+        report["left_by_stepover_share"] = round(float(np.mean(extra > NEAR_MM)), 5)
     return Simulation(machined=machined + np.float32(tp.z_top_mm),
                       target=target + np.float32(tp.z_top_mm), report=report)
 
 
 def shade(z: np.ndarray, mm_per_px: float) -> np.ndarray:
     """Hill-shaded 8-bit image of a height field, lit from the upper left (as a hand reads it)."""
-    gy, gx = np.gradient(z.astype(np.float32), mm_per_px)
+    gy, gx = np.gradient(z.astype(np.float32) * 3.0, mm_per_px)   # 3x exaggerated, as lit clay
     nz = 1.0 / np.sqrt(1.0 + gx * gx + gy * gy)
     light = np.array([-1.0, 1.0, 1.5])
     light /= np.linalg.norm(light)
     # image rows go down, so the surface's +y is -row
     lum = (light[0] * -gx * nz + light[1] * gy * nz + light[2] * nz)
-    return np.clip(40 + 215 * lum, 0, 255).astype(np.uint8)
+    return np.clip(255 * (lum - 0.2) / 0.8, 0, 255).astype(np.uint8)
 
 
 def write_png(path, sim: Simulation, mm_per_px: float, max_side: int = 1600) -> None:

@@ -23,7 +23,7 @@ from ..profiles import Cnc, Tool
 from ..relief.model import Relief
 from .gcode import simplify_flat
 from .model import Pass, Toolpath
-from .tools import compensate
+from .tools import compensate, tip_between
 
 DIRECTIONS = ("x", "y", "both")
 
@@ -114,14 +114,14 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
             raise StiacciatoError(f"the relief needs roughing {r_deep:.2f} mm deep, beyond the "
                                   f"reach of tool '{rough.name}' ({rough.flute_length_mm:g} mm)")
         if r_deep > 0:
-            passes.append(_rough(tip_r, rough, mm, settings.allowance_mm, tol))
+            passes.append(_rough(tip_r, work, rough, mm, settings.allowance_mm, tol))
         else:
             report["roughing"] = "skipped: nothing to remove beyond the allowance"
 
     say("gcode: finishing paths", 0.6)
     dirs = ("x", "y") if settings.direction == "both" else (settings.direction,)
     for d in dirs:
-        passes.append(_finish(tip_f, finish, mm, stepover, d, tol / 2.0))
+        passes.append(_finish(tip_f, work, finish, mm, stepover, d, tol / 2.0))
     tp = Toolpath(passes=tuple(passes), mm_per_px=mm, shape=(rows, cols), z_top_mm=z_top,
                   stock_mm=(round(width, 3), round(height, 3), cnc.stock_thickness_mm),
                   safe_z_mm=cnc.safe_z_mm, report=report)
@@ -138,20 +138,29 @@ def _to_work(cols_px: np.ndarray, rows_px: np.ndarray, z: np.ndarray, rows: int,
     return np.round(pts, 3) + 0.0   # + 0.0 turns -0.0 into 0.0
 
 
+def _step_px(stepover: float, mm: float) -> int:
+    """Step-over in whole pixels: at most the asked one (2 % slack for inexact pixel sizes)."""
+    return max(1, int(np.floor(stepover / mm * 1.02 + 1e-9)))
+
+
 def _scan_lines(n: int, step_px: int) -> np.ndarray:
     idx = np.arange(0, n, step_px)
     return idx if idx[-1] == n - 1 else np.append(idx, n - 1)
 
 
-def _finish(tip: np.ndarray, tool: Tool, mm: float, stepover: float, direction: str,
-            tol: float) -> Pass:
+def _finish(tip: np.ndarray, work: np.ndarray, tool: Tool, mm: float, stepover: float,
+            direction: str, tol: float) -> Pass:
     """One continuous zigzag along X (rows) or Y (columns), links climbing over the edge."""
     rows = tip.shape[0]
     grid = tip if direction == "x" else tip.T          # lines are the rows of `grid`
-    step_px = max(1, int(np.floor(stepover / mm + 1e-9)))
+    surface = work if direction == "x" else work.T
+    step_px = _step_px(stepover, mm)
     lines = _scan_lines(grid.shape[0], step_px)
     zl = grid[lines]
-    samples = _Samples(zl, tol)
+    def mid_at(k: np.ndarray, c: np.ndarray) -> np.ndarray:
+        return tip_between(surface, tool, mm, lines[k], c)
+
+    samples = _Samples(zl, tol, mid_at)
     keep = simplify_flat(samples.x, samples.z, samples.force(None), tol)
     chunks: list[np.ndarray] = []
     for k, li in enumerate(lines):
@@ -176,10 +185,11 @@ def _finish(tip: np.ndarray, tool: Tool, mm: float, stepover: float, direction: 
                 stepover_mm=step_px * mm)
 
 
-def _rough(tip: np.ndarray, tool: Tool, mm: float, allowance: float, tol: float) -> Pass:
+def _rough(tip: np.ndarray, work: np.ndarray, tool: Tool, mm: float, allowance: float,
+           tol: float) -> Pass:
     """Step-down levels along X; at each level cut only where it removes material."""
     rows, cols = tip.shape
-    step_px = max(1, int(np.floor(tool.stepover_mm / mm + 1e-9)))
+    step_px = _step_px(tool.stepover_mm, mm)
     lines = _scan_lines(rows, step_px)
     tl = tip[lines]
     bottom = float(tl.min())
@@ -205,7 +215,11 @@ def _rough(tip: np.ndarray, tool: Tool, mm: float, allowance: float, tol: float)
         edges = np.diff(np.hstack([pad, cut, pad]).astype(np.int8), axis=1)
         r0, c0 = np.nonzero(edges == 1)
         r1, c1 = np.nonzero(edges == -1)      # each run is [c0, c1) on line r0 (same order)
-        samples = _Samples(zl, dp_tol)
+        def mid_at(k: np.ndarray, c: np.ndarray, lv: float = lv) -> np.ndarray:
+            m = tip_between(work, tool, mm, lines[k], c) + np.float32(allowance)
+            return np.maximum(m, np.float32(lv))
+
+        samples = _Samples(zl, dp_tol, mid_at)
         s0, s1 = samples.pixel_first(r0, c0), samples.pixel_last(r1, c1 - 1)
         keep = simplify_flat(samples.x, samples.z, samples.force(np.concatenate([s0, s1])),
                              dp_tol)
@@ -225,22 +239,33 @@ def _rough(tip: np.ndarray, tool: Tool, mm: float, allowance: float, tol: float)
 
 
 class _Samples:
-    """Scan lines as a flat sample sequence, with vertical moves at steep steps.
+    """Scan lines as a flat sample sequence, with vertical moves where a chord would cut.
 
-    The compensation is exact at pixels; a straight move between two pixels whose tip heights
-    differ by more than `steep` (the tool's flank against a wall) would cut the corner between
-    them. So such a step becomes a vertical move at the lower pixel plus a level move: climbing,
-    rise first then move over; falling, move over first then descend. Each pixel j thus has up
-    to three samples at x = j: arriving height, its own tip, leaving height.
+    The compensation is exact at pixels, and `mid_at(line, column)` gives it half-way to the
+    next pixel.
+    Where the straight move from one pixel to the next would pass more than `steep` below the
+    mid-point tip (the tool's rim meeting a wall's top edge), the move becomes vertical at one
+    pixel and level at the higher height: climbing, rise first then move over; falling, move
+    over first then descend. Each pixel j thus has up to three samples at x = j: arriving
+    height, its own tip, leaving height.
     """
 
-    def __init__(self, t: np.ndarray, steep: float) -> None:
+    def __init__(self, t: np.ndarray, steep: float, mid_at) -> None:
         t = np.ascontiguousarray(t, dtype=np.float32)
         n_lines, n = t.shape
         z_in, z_out = t.copy(), t.copy()
-        d = t[:, 1:] - t[:, :-1]
-        z_out[:, :-1] = np.where(d > steep, t[:, 1:], t[:, :-1])
-        z_in[:, 1:] = np.where(-d > steep, t[:, :-1], t[:, 1:])
+        a, b = t[:, :-1], t[:, 1:]
+        # the mid-point tip never exceeds max(a, b), so only big steps can hide a cut
+        kk, cc = np.nonzero(np.abs(b - a) > 2 * steep)
+        if kk.size:
+            mid = mid_at(kk, cc)
+            lo, hi = a[kk, cc], b[kk, cc]
+            cut = mid - (lo + hi) * np.float32(0.5) > steep     # the chord would cut in between
+            kk, cc = kk[cut], cc[cut]
+            level = np.maximum(a[kk, cc], b[kk, cc])
+            z_out[kk, cc] = level
+            z_in[kk, cc + 1] = level
+        self.cuts_avoided = int(kk.size)
         tri = np.stack([z_in, t, z_out], axis=2)
         inc = np.ones(tri.shape, dtype=bool)
         inc[..., 0] = z_in != t

@@ -70,6 +70,35 @@ def rings(tool: Tool, mm_per_px: float) -> Rings:
     return Rings(tuple(kernels), tuple(heights), w)
 
 
+def tip_between(surface: np.ndarray, tool: Tool, mm_per_px: float, rows: np.ndarray,
+                cols: np.ndarray, chunk: int = 16384) -> np.ndarray:
+    """Tip heights half-way between pixel (row, col) and (row, col + 1), at the given points only.
+
+    Every surface sample is nearer to one of the two pixels than to the point between them, so
+    this never exceeds the higher of their tips; it only matters where they differ much, and is
+    computed there alone (a gather per footprint offset over those points).
+    """
+    radius_px = tool.diameter_mm / 2.0 / mm_per_px
+    w = int(math.floor(radius_px + 0.5 + 1e-9))
+    dy, dx = np.mgrid[-w: w + 1, -w: w + 2]
+    r2 = dy * dy + (dx - 0.5) ** 2
+    inside = r2 <= radius_px * radius_px + 1e-9
+    offs_y, offs_x = dy[inside], dx[inside]
+    heights = profile_mm(tool, np.sqrt(r2[inside]) * mm_per_px).astype(np.float32)
+    s = np.pad(np.asarray(surface, dtype=np.float32), w + 1, mode="edge")
+    rows = np.asarray(rows, dtype=np.int64) + w + 1
+    cols = np.asarray(cols, dtype=np.int64) + w + 1
+    out = np.full(len(rows), -np.inf, dtype=np.float32)
+    width = s.shape[1]
+    flat = s.ravel()
+    for lo in range(0, len(rows), chunk):
+        base = rows[lo: lo + chunk] * width + cols[lo: lo + chunk]
+        acc = out[lo: lo + chunk]
+        for oy, ox, h in zip(offs_y, offs_x, heights):
+            np.maximum(acc, flat[base + (oy * width + ox)] - h, out=acc)
+    return out
+
+
 def compensate(surface: np.ndarray, tool: Tool, mm_per_px: float) -> np.ndarray:
     """Lowest tip height at every grid point that keeps the tool out of `surface` (grey dilation)."""
     s = np.ascontiguousarray(surface, dtype=np.float32)
