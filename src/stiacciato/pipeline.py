@@ -80,6 +80,7 @@ class StageContext:
 
 
 def _stages() -> list[tuple[str, ModuleType]]:
+    from .fab import stage as gcode_stage
     from .mesh import stage as solid_stage
     from .relief import stage as relief_stage
     from .scene import stage as heightmap_stage
@@ -88,6 +89,7 @@ def _stages() -> list[tuple[str, ModuleType]]:
         ("heightmap", heightmap_stage),
         ("relief", relief_stage),
         ("solid", solid_stage),
+        ("gcode", gcode_stage),
     ]
 
 

@@ -110,10 +110,10 @@ def _fdm(ctx, solid: Any, opts: dict[str, Any]) -> tuple[Program, dict[str, Any]
 
 
 def smallest_step(relief_report: dict[str, Any]) -> float | None:
-    """The smallest step a hand must feel: the least min_step_mm of the relief's non-touching
-    neighbour pairs (relief stage report), None if it reports none."""
+    """The smallest step a hand must feel: the least min_step_mm of the relief's neighbour pairs
+    that neither touch nor meet (relief stage report), None if it reports none."""
     steps = [s.get("min_step_mm") for s in relief_report.get("steps", []) or []
-             if isinstance(s, dict) and not s.get("touching")]
+             if isinstance(s, dict) and not s.get("touching") and not s.get("meets")]
     steps = [float(v) for v in steps if isinstance(v, (int, float)) and v > 0]
     return min(steps) if steps else None
 
