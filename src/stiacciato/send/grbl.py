@@ -422,8 +422,6 @@ class GrblStreamer:
             st = parse_status(msg)
             if st is not None:
                 self.status = st
-                if not check and pending == deque() and i >= n:
-                    pass
                 if not check:
                     self._update_complete(self._last_acked_idx(pending, i), acked_motion, st)
                     if self.journal:

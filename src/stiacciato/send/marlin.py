@@ -298,9 +298,7 @@ class MarlinStreamer:
                 self._emit()
                 continue
             if "busy" in low:
-                deadline = self._deadline_for(inflight[0] if inflight else None) \
-                    if inflight and is_long(inflight[0].line.text) else now + self.timeout
-                deadline = max(deadline, now + self.timeout)
+                deadline = max(deadline, now + self.timeout)   # alive, just working
                 continue
             if low == "start":
                 raise _Stop("the printer reset in the middle of the job ('start' received); "

@@ -197,8 +197,6 @@ class Emulator:
             return
         line = self._in_line
         self._in_line = []
-        if len(line) <= 1 and b == 0x0D:
-            pass
         self._line_count += 1
         k = self._line_count
         f = self.faults
