@@ -65,6 +65,20 @@ def simplify_flat(x: np.ndarray, z: np.ndarray, keep: np.ndarray, tol: float) ->
         return out
     out[0] = out[-1] = True
     idx = np.arange(m, dtype=np.int64)
+    # Samples on the straight line through their neighbours (flat and planar stretches, most of
+    # a bas-relief) can never be the worst of a segment's error, which is linear along such a
+    # run: split only among the others. Collinear = same x spacing and slope within 1e-5 mm.
+    cand = np.ones(m, dtype=bool)
+    if m > 2:
+        dz1, dz2 = z[1:-1] - z[:-2], z[2:] - z[1:-1]
+        dx1, dx2 = x[1:-1] - x[:-2], x[2:] - x[1:-1]
+        cand[1:-1] = ~((dx1 == dx2) & (dx1 > 0) & (np.abs(dz2 - dz1) <= 1e-5))
+    cand |= out
+    sub = np.flatnonzero(cand)
+    if sub.size < m:
+        kept = simplify_flat(x[sub], z[sub], out[sub], tol) if sub.size > 2 else out[sub]
+        out[sub[kept]] = True
+        return out
     # work only on the stretches between kept samples that are still out of tolerance
     lo = np.flatnonzero(out)
     seg_lo, seg_hi = lo[:-1], lo[1:]

@@ -266,25 +266,43 @@ class _Samples:
             z_out[kk, cc] = level
             z_in[kk, cc + 1] = level
         self.cuts_avoided = int(kk.size)
-        tri = np.stack([z_in, t, z_out], axis=2)
-        inc = np.ones(tri.shape, dtype=bool)
-        inc[..., 0] = z_in != t
-        inc[..., 2] = z_out != t
-        self.inc = inc
-        self.z = tri[inc]
-        self.x = np.broadcast_to(np.arange(n, dtype=np.float32)[None, :, None], tri.shape)[inc]
-        self.index = (np.cumsum(inc.ravel()) - 1).reshape(tri.shape)
-        counts = inc.reshape(n_lines, -1).sum(axis=1)
-        self.starts = np.concatenate([[0], np.cumsum(counts)])
+        # flat sequence: per pixel [arrival if different] own tip [departure if different]
+        flat_t = t.ravel()
+        p_in = np.flatnonzero(z_in.ravel() != flat_t)
+        p_out = np.flatnonzero(z_out.ravel() != flat_t)
+        pos = np.concatenate([p_out + 1, p_in])        # insert before these base positions
+        kind = np.concatenate([np.zeros(len(p_out), np.int8), np.ones(len(p_in), np.int8)])
+        order = np.lexsort((kind, pos))                # a departure before the next arrival
+        pos = pos[order]
+        vals = np.concatenate([z_out.ravel()[p_out], z_in.ravel()[p_in]])[order]
+        xs = np.tile(np.arange(n, dtype=np.float32), n_lines)
+        xv = np.concatenate([xs[p_out], xs[p_in]])[order]
+        self.z = np.insert(flat_t, pos, vals)
+        self.x = np.insert(xs, pos, xv)
+        self._pos = pos
+        self._has_in = np.zeros(flat_t.size, bool)
+        self._has_in[p_in] = True
+        self._has_out = np.zeros(flat_t.size, bool)
+        self._has_out[p_out] = True
+        self.n = n
+        # final index of pixel p's own tip: p + inserts before it (positions <= p)
+        line_first = np.arange(n_lines + 1) * n
+        before = np.searchsorted(pos, line_first, side="left")
+        self.starts = line_first + before
+
+    def _final(self, p: np.ndarray) -> np.ndarray:
+        return p + np.searchsorted(self._pos, p, side="right")
 
     def line_range(self, k: int) -> tuple[int, int]:
         return int(self.starts[k]), int(self.starts[k + 1])
 
     def pixel_first(self, r: np.ndarray, c: np.ndarray) -> np.ndarray:
-        return np.where(self.inc[r, c, 0], self.index[r, c, 0], self.index[r, c, 1])
+        p = r * self.n + c
+        return self._final(p) - self._has_in[p]
 
     def pixel_last(self, r: np.ndarray, c: np.ndarray) -> np.ndarray:
-        return np.where(self.inc[r, c, 2], self.index[r, c, 2], self.index[r, c, 1])
+        p = r * self.n + c
+        return self._final(p) + self._has_out[p]
 
     def force(self, extra: np.ndarray | None) -> np.ndarray:
         f = np.zeros(len(self.z), dtype=bool)
