@@ -27,17 +27,7 @@ PAIR_PAD = 0.4        # a pair's window: its box widened by this share of the se
 PAIR_PAD_MIN = 12     # ... and at least this many pixels
 SEED_SNAP = 3         # a seed moves to the strongest edge within this radius (pixels)
 SIMPLIFY = 0.5        # the snapped pixel path is simplified to within this (pixels)
-GRAD_TOP = 99.5       # gradient magnitude cost is 0 from this percentile of the crop's up
-
-
-def _grey_float(image: np.ndarray) -> np.ndarray:
-    """Float32 channels in [0, 255], whatever the bit depth (edges are found on every channel)."""
-    img = image.astype(np.float32)
-    if image.dtype == np.uint16:
-        img *= 255.0 / 65535.0
-    if img.ndim == 2:
-        img = img[..., None]
-    return img[..., :3]
+GRAD_TOP = 99.5       # gradient magnitude cost reaches 0 at this percentile of the crop's
 
 
 def features(image: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -49,16 +39,22 @@ def features(image: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
     colours of equal brightness still counts. Edges are Canny's on that magnitude, with
     thresholds from its own distribution so that dark and light paintings behave alike.
     """
-    img = cv2.GaussianBlur(_grey_float(image), (0, 0), 1.0)
-    if img.ndim == 2:
-        img = img[..., None]
-    gx = np.stack([cv2.Sobel(img[..., c], cv2.CV_32F, 1, 0, ksize=3) for c in range(img.shape[2])], -1)
-    gy = np.stack([cv2.Sobel(img[..., c], cv2.CV_32F, 0, 1, ksize=3) for c in range(img.shape[2])], -1)
-    mag2 = gx * gx + gy * gy
-    best = np.argmax(mag2, axis=-1)[..., None]
-    gx = np.take_along_axis(gx, best, -1)[..., 0]
-    gy = np.take_along_axis(gy, best, -1)[..., 0]
-    mag = np.sqrt(np.take_along_axis(mag2, best, -1)[..., 0])
+    channels = image[..., None] if image.ndim == 2 else image[..., :3]
+    scale = 255.0 / 65535.0 if image.dtype == np.uint16 else 1.0
+    gx = gy = mag2 = None
+    for c in range(channels.shape[2]):          # one channel at a time: 24 MP crops fit in memory
+        ch = cv2.GaussianBlur(channels[..., c].astype(np.float32) * np.float32(scale), (0, 0), 1.0)
+        cx = cv2.Sobel(ch, cv2.CV_32F, 1, 0, ksize=3)
+        cy = cv2.Sobel(ch, cv2.CV_32F, 0, 1, ksize=3)
+        m2 = cx * cx + cy * cy
+        if mag2 is None:
+            gx, gy, mag2 = cx, cy, m2
+        else:
+            better = m2 > mag2
+            np.copyto(gx, cx, where=better)
+            np.copyto(gy, cy, where=better)
+            np.copyto(mag2, m2, where=better)
+    mag = np.sqrt(mag2)
     top = float(np.percentile(mag, GRAD_TOP)) or 1.0
     hi = max(float(np.percentile(mag, 90)), 1e-3)
     edges = cv2.Canny(gx.astype(np.int16), gy.astype(np.int16), 0.4 * hi, hi, L2gradient=True)
