@@ -99,29 +99,47 @@ def tip_between(surface: np.ndarray, tool: Tool, mm_per_px: float, rows: np.ndar
     return out
 
 
+BAND_ROWS = 64  # rows per band: the working set of all rings stays in cache (2-3x faster)
+
+
+def _morph(src: np.ndarray, rg: Rings, dilate: bool) -> np.ndarray:
+    """max (dilate) of src - p, or min (erode) of src + p, over the rings, band by band.
+
+    Each band carries `half_px` halo rows each side, so its inner rows are exact; only the
+    image's own top and bottom edges see the border rule.
+    """
+    rows = src.shape[0]
+    w = rg.half_px
+    out = np.empty_like(src)
+    for r0 in range(0, rows, BAND_ROWS):
+        r1 = min(rows, r0 + BAND_ROWS)
+        a, b = max(0, r0 - w), min(rows, r1 + w)
+        part = src[a:b]
+        acc: np.ndarray | None = None
+        for kernel, h in zip(rg.kernels, rg.heights):
+            if dilate:
+                d = cv2.dilate(part, kernel, borderType=cv2.BORDER_REPLICATE)
+                if h:
+                    cv2.subtract(d, h, dst=d)
+                acc = d if acc is None else cv2.max(acc, d, dst=acc)
+            else:
+                d = cv2.erode(part, kernel, borderType=cv2.BORDER_CONSTANT,
+                              borderValue=float(BIG))
+                if h:
+                    cv2.add(d, h, dst=d)
+                acc = d if acc is None else cv2.min(acc, d, dst=acc)
+        assert acc is not None
+        out[r0:r1] = acc[r0 - a: r1 - a]
+    return out
+
+
 def compensate(surface: np.ndarray, tool: Tool, mm_per_px: float) -> np.ndarray:
     """Lowest tip height at every grid point that keeps the tool out of `surface` (grey dilation)."""
     s = np.ascontiguousarray(surface, dtype=np.float32)
-    rg = rings(tool, mm_per_px)
-    out: np.ndarray | None = None
-    for kernel, h in zip(rg.kernels, rg.heights):
-        d = cv2.dilate(s, kernel, borderType=cv2.BORDER_REPLICATE)
-        if h:
-            d -= np.float32(h)
-        out = d if out is None else np.maximum(out, d, out=out)
-    assert out is not None
-    return out
+    return _morph(s, rings(tool, mm_per_px), dilate=True)
 
 
 def sweep(tips: np.ndarray, tool: Tool, mm_per_px: float) -> np.ndarray:
     """Surface the tool leaves when its tip visits `tips` (BIG where it never goes): grey erosion."""
     t = np.ascontiguousarray(tips, dtype=np.float32)
-    rg = rings(tool, mm_per_px)
-    out: np.ndarray | None = None
-    for kernel, h in zip(rg.kernels, rg.heights):
-        e = cv2.erode(t, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=float(BIG))
-        if h:
-            e += np.float32(h)
-        out = e if out is None else np.minimum(out, e, out=out)
-    assert out is not None
-    return out
+    return _morph(t, rings(tool, mm_per_px), dilate=False)
