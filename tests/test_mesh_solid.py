@@ -123,3 +123,18 @@ def test_solid_table_is_checked(tmp_path: Path):
     with pytest.raises(StiacciatoError, match="max_error_mm must be a positive"):
         mesh_stage.max_error({"max_error_mm": -1}, {})
     assert mesh_stage.max_error({"max_error_mm": 0.1}, {"max_error_mm": 0.02}) == 0.02
+
+
+def test_solid_loads_back_from_published_files(tmp_path: Path):
+    import json
+
+    hm = synth_scene.steps(0.2)
+    ctx = _ctx(tmp_path, {"width_mm": 60.0, "depth_mm": 4.0})
+    relief, rsec = relief_stage.run(ctx, hm)
+    sol, ssec = mesh_stage.run(ctx, relief)
+    (tmp_path / "report.json").write_text(json.dumps({**rsec, **ssec}))
+    again = mesh_stage.load(ctx)
+    assert again.faces.shape == sol.faces.shape
+    assert np.allclose(np.sort(again.vertices, axis=0), np.sort(sol.vertices, axis=0), atol=1e-4)
+    assert np.array_equal(again.relief.z, relief.z)
+    assert again.report["triangles"] == sol.faces.shape[0]
