@@ -14,6 +14,8 @@ from scipy import fft
 
 from .settings import ReliefSettings
 
+EPS = 1e-12   # ties in h below float64 rounding of a [0, 1] quantity (1e-11 mm at 10 mm depth)
+
 
 def compress(g: np.ndarray, settings: ReliefSettings) -> np.ndarray:
     """Apply the operator `settings.operator`; float64 out, normalised to max 1."""
@@ -83,7 +85,7 @@ def gradient(g: np.ndarray, alpha: float = 0.1) -> np.ndarray:
     return keep_neighbour_order(g, h)
 
 
-def keep_neighbour_order(g: np.ndarray, h: np.ndarray, passes: int = 300) -> np.ndarray:
+def keep_neighbour_order(g: np.ndarray, h: np.ndarray, passes: int = 3000) -> np.ndarray:
     """Make h keep the order of G between every two 4-neighbours.
 
     The attenuated field is not integrable where a step's height varies along a boundary, so
@@ -108,7 +110,7 @@ def keep_neighbour_order(g: np.ndarray, h: np.ndarray, passes: int = 300) -> np.
                 a = a[(coord % 2 == parity) & (coord < limit)]
                 b = a + off
                 ga, gb, ha, hb = gf[a], gf[b], hf[a], hf[b]
-                bad = ((ga > gb) & (ha < hb)) | ((ga < gb) & (ha > hb))
+                bad = ((ga > gb) & (ha < hb - EPS)) | ((ga < gb) & (ha > hb + EPS))
                 if bad.any():
                     a, b = a[bad], b[bad]
                     mean = 0.5 * (ha[bad] + hb[bad])
@@ -128,7 +130,7 @@ def _inverted_samples(g: np.ndarray, h: np.ndarray) -> np.ndarray:
     found = []
     for axis in (0, 1):
         dg, dh = np.diff(g, axis=axis), np.diff(h, axis=axis)
-        bad = ((dg > 0) & (dh < 0)) | ((dg < 0) & (dh > 0))
+        bad = ((dg > 0) & (dh < -EPS)) | ((dg < 0) & (dh > EPS))
         first = idx[:-1, :] if axis == 0 else idx[:, :-1]
         a = first[bad]
         found += [a, a + (cols if axis == 0 else 1)]
@@ -140,7 +142,7 @@ def inversions(g: np.ndarray, h: np.ndarray) -> tuple[int, float]:
     count, worst = 0, 0.0
     for axis in (0, 1):
         dg, dh = np.diff(g, axis=axis), np.diff(h, axis=axis)
-        bad = ((dg > 0) & (dh < 0)) | ((dg < 0) & (dh > 0))
+        bad = ((dg > 0) & (dh < -EPS)) | ((dg < 0) & (dh > EPS))
         count += int(bad.sum())
         if bad.any():
             worst = max(worst, float(np.abs(dh[bad]).max()))
