@@ -15,11 +15,14 @@ Method, in the order it runs:
 4. The best one is refined by iteratively reweighted least squares over its inliers: the spec's
    least-squares V (right singular vector of the smallest singular value of the stacked,
    normalised homogeneous lines l = p1 x p2), with each line weighted so that its residual is
-   the endpoint distance of step 3.
+   the endpoint distance of step 3; then once more with residuals the angle itself, over the
+   segments within 2 degrees, leaving out those that agree as well with another of the
+   picture's vanishing points (near the horizon, or below V and vertical: they fix nothing).
 5. Refusal, not a guess, when the inliers are not the picture of converging lines: too few
    distinct directions through V (a grid of parallel lines gives two), or a count of distinct
    lines that chance alone explains (an a-contrario test: how many hypotheses would gather as
-   many lines from segments of random direction).
+   many lines from segments of random direction) with fewer than three long (4 % of the
+   diagonal) segments among them.
 """
 
 from __future__ import annotations
@@ -265,6 +268,34 @@ def _vanishing_points(seg: np.ndarray, tol: np.ndarray, hypotheses: int, k_max: 
     return _compete(seg, np.vstack([depth[None], far[out]]), tol)
 
 
+def _angles(seg: np.ndarray, vps: np.ndarray) -> np.ndarray:
+    """(K, N) angle in degrees between each segment and its ray to each V (scale-free)."""
+    half = 0.5 * np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
+    return np.degrees(np.arcsin(np.clip(_endpoint_distance(seg, vps) / half, 0.0, 1.0)))
+
+
+def _angular_refit(seg: np.ndarray, vps: np.ndarray, max_deg: float, ambiguous: float,
+                   rounds: int = 5) -> np.ndarray:
+    """Every V refitted to the segments within `max_deg` of it, by angle rather than endpoint
+    distance (each line weighted so that its residual is sin angle: short segments count as much
+    as long ones, a long one no longer drags V off by its length alone). A segment within
+    `ambiguous` x `max_deg` of a second V says nothing about which it belongs to (a horizontal
+    near the horizon agrees with every V on it; a vertical below V with V and the vertical point
+    alike) and is left out of every fit."""
+    vps = vps.copy()
+    length = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
+    for _ in range(rounds):
+        a = _angles(seg, vps)
+        owner = np.where(a.min(axis=0) < max_deg, np.argmin(a, axis=0), -1)
+        if len(vps) > 1:
+            owner[np.sort(a, axis=0)[1] < ambiguous * max_deg] = -1
+        for k in range(len(vps)):
+            m = owner == k
+            if m.sum() >= 2:
+                vps[k] = _refit(seg[m], (1.0 - (a[k, m] / max_deg) ** 2) / length[m] ** 2, vps[k])
+    return vps
+
+
 def detect(
     image: np.ndarray,
     *,
@@ -278,12 +309,20 @@ def detect(
     upsample: bool = False,
     min_directions: int = 5,
     max_nfa: float = 1.0,
+    refine_deg: float = 2.0,
+    ambiguous: float = 2.0,
+    long_share: float = 0.04,
+    min_long: int = 3,
 ) -> AutoVP:
     """The dominant vanishing point in or near the frame, or a StiacciatoError saying why not.
 
     `margin` widens the frame on each side by that share of its size; `tolerance` is the endpoint
     distance (working pixels) within which a segment converges on V; `vanishing_points` is how
-    many points compete for the segments (depth, vertical, lateral and one spare).
+    many points compete for the segments (depth, vertical, lateral and one spare). `refine_deg`
+    and `ambiguous` are the final angular refit's (`_angular_refit`; 0 skips it). The candidate
+    stands if it has `min_directions` distinct lines and either passes the a-contrario test
+    (`max_nfa`) or gathers `min_long` segments at least `long_share` of the diagonal long (a
+    photograph's many short segments can drown the test; blurred noise has no long ones).
     """
     t0 = time.perf_counter()
     h_in, w_in = image.shape[:2]
@@ -308,19 +347,24 @@ def detect(
                               "vanishing_point)")
     length = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
     best = 0
-    v = vps[best][:2] / vps[best][2]
     mask = owner == best
+    if refine_deg > 0:
+        ref = _angular_refit(seg, vps, refine_deg, ambiguous)[best]
+        if _inside(ref[None], lim)[0]:
+            vps[best] = ref
+    v = vps[best][:2] / vps[best][2]
     inl = int(mask.sum())
+    long_inl = int(np.sum(length[mask] * f >= long_share * math.hypot(h, w)))
 
     # is this converging lines, or chance? distinct directions, then the a-contrario test
     dirs = _directions(seg[mask], v, 1.0) if inl else 0
     log_nfa = math.log10(hypotheses) + _log10_chance(mask, tol, length)
     nfa = 10.0 ** max(log_nfa, -300.0)
     seconds = time.perf_counter() - t0
-    if dirs < min_directions or nfa > max_nfa:
+    if dirs < min_directions or (nfa > max_nfa and long_inl < min_long):
         raise StiacciatoError(
             f"no vanishing point: the best candidate gathers {inl} segments on {dirs} distinct "
-            f"lines, which chance explains (NFA {nfa:.2g}); the picture shows no converging "
+            f"lines ({long_inl} long), which chance explains (NFA {nfa:.2g}); the picture shows no converging "
             "lines - draw perspective lines or give vanishing_point")
     confidence = 1.0 - 10.0 ** (log_nfa / 10.0) if log_nfa < 0 else 0.0
     point = (v * f + centre) / scale
