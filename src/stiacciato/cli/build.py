@@ -1,4 +1,4 @@
-"""`stiacciato build JOB`: run the pipeline to a stage and say what it wrote."""
+"""`stiacciato build JOB`: run the pipeline to a stage, say what it wrote, optionally send it."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from .. import pipeline
+from ..errors import StiacciatoError
 from .progress import reporter
 
 
@@ -16,14 +17,41 @@ from .progress import reporter
 @click.option("--until", type=str, default=None,
               help="Last stage to run: heightmap, relief, solid (default) or gcode.")
 @click.option("--profile", type=str, default=None, help="Machine profile name or path.")
+@click.option("--width-mm", type=float, default=None, help="Relief width (overrides [relief]).")
+@click.option("--height-mm", type=float, default=None, help="Relief height (overrides [relief]).")
+@click.option("--depth-mm", type=float, default=None, help="Relief depth above the base.")
+@click.option("--base-mm", type=float, default=None, help="Base (back plate) thickness.")
+@click.option("--operator", type=click.Choice(["linear", "stiacciato", "gradient"]), default=None,
+              help="Depth compression (default: [relief] operator, else stiacciato).")
+@click.option("--lift/--no-lift", default=None,
+              help="Lift regions to meet the tactile minimum, or fail naming each pair.")
+@click.option("--max-error-mm", type=float, default=None, help="Mesh error bound (default 0.05).")
+@click.option("--send", "send", is_flag=True, help="Build through the G-code and stream it.")
+@click.option("--port", type=str, default=None,
+              help="With --send: the machine's port (/dev/ttyUSB0, socket://…, sim://grbl).")
 @click.option("--force", is_flag=True, help="Rebuild every stage, even those up to date.")
 @click.option("--quiet", is_flag=True, help="No progress on stderr.")
-def command(job: Path, out: Path | None, until: str | None, profile: str | None, force: bool,
+def command(job: Path, out: Path | None, until: str | None, profile: str | None,
+            width_mm: float | None, height_mm: float | None, depth_mm: float | None,
+            base_mm: float | None, operator: str | None, lift: bool | None,
+            max_error_mm: float | None, send: bool, port: str | None, force: bool,
             quiet: bool) -> None:
     """Build JOB's heightmap and the stages after it, skipping those up to date."""
+    if send:
+        if port is None:
+            raise StiacciatoError("--send needs --port (e.g. /dev/ttyUSB0 or sim://grbl)")
+        if until not in (None, "gcode"):
+            raise StiacciatoError(f"--send builds through the G-code; --until {until} stops before it")
+        until = "gcode"
+    elif port is not None:
+        raise StiacciatoError("--port is for --send")
+    options = {"width_mm": width_mm, "height_mm": height_mm, "depth_mm": depth_mm,
+               "base_mm": base_mm, "operator": operator, "lift": lift,
+               "max_error_mm": max_error_mm}
     with reporter(quiet) as progress:
         result = pipeline.build(job, out=out, until=until, profile=profile, force=force,
-                                progress=progress)
+                                progress=progress,
+                                options={k: v for k, v in options.items() if v is not None})
     rep = result.report
     done = ", ".join(result.ran) or "nothing"
     click.echo(f"built {rep['job']} -> {result.out_dir}: {done}"
@@ -34,6 +62,33 @@ def command(job: Path, out: Path | None, until: str | None, profile: str | None,
     click.echo(f"  V = ({rep['vanishing_point'][0]:.2f}, {rep['vanishing_point'][1]:.2f}); "
                f"{len(regions)} regions; {rep['background_pixels']} background pixels; "
                f"{clipped} clipped pixels")
+    if "relief" in rep and "relief" in rep["stages"]:
+        r = rep["relief"]
+        click.echo(f"  relief {r['width_mm']:g} x {r['height_mm']:g} mm, depth {r['depth_mm']:g} mm "
+                   f"on a {r['base_mm']:g} mm base ({r['operator']}, profile {r['profile']}, "
+                   f"tactile minimum {r['tactile_min_mm']:g} mm)")
+    if "solid" in rep and "solid" in rep["stages"]:
+        s = rep["solid"]
+        click.echo(f"  solid {s['triangles']} triangles, deviation {s['deviation_mm']:.3f} mm, "
+                   f"volume {s['volume_mm3'] / 1000:.1f} cm3, watertight: "
+                   f"{'yes' if s['checks']['ok'] else 'NO'}")
     for stage in rep["stages"]:
-        files = rep["outputs"].get(stage, [])
-        click.echo(f"  {stage:<10} {' '.join(files)}")
+        click.echo(f"  {stage:<10} {' '.join(rep['outputs'].get(stage, []))}")
+    if send:
+        _send(result, port, profile)
+
+
+def _send(result: pipeline.BuildResult, port: str, profile: str | None) -> None:
+    """Stream the built program exactly as `stiacciato send FILE --port PORT` would."""
+    from . import send as send_cli
+
+    files = [f for f in result.report["outputs"].get("gcode", []) if f.endswith((".gcode", ".nc"))]
+    if not files:
+        raise StiacciatoError(f"profile {result.report.get('relief', {}).get('profile', '?')} makes "
+                              "no G-code to send (export-only machine)")
+    if len(files) > 1:
+        raise StiacciatoError(f"the G-code is split into {len(files)} files (one per tool): send "
+                              "each with `stiacciato send FILE --port PORT` after the tool change")
+    name = profile or result.report.get("relief", {}).get("profile")
+    click.get_current_context().invoke(send_cli.command, file=result.out_dir / files[0], port=port,
+                                       profile=name)

@@ -1,0 +1,54 @@
+"""`stiacciato build`: options reach the stages, --send streams what was built."""
+
+from __future__ import annotations
+
+import json
+
+from click.testing import CliRunner
+
+from stiacciato.cli import main
+from conftest import write_job
+from test_heightmap import SHAPES, TOML
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def test_build_to_the_solid_by_default_with_relief_options(tmp_path):
+    root = write_job(tmp_path / "job", TOML, SHAPES)
+    r = run("build", root, "--width-mm", 120, "--depth-mm", 6, "--operator", "linear", "--quiet")
+    assert r.exit_code == 0, r.output
+    rep = json.loads((root / "out" / "report.json").read_text())
+    assert rep["stages"] == ["heightmap", "relief", "solid"]
+    assert rep["relief"]["width_mm"] == 120 and rep["relief"]["operator"] == "linear"
+    assert rep["relief"]["depth_mm"] == 6
+    assert (root / "out" / "relief.stl").is_file() and "watertight: yes" in r.output
+    # the same options again: nothing to do
+    again = run("build", root, "--width-mm", 120, "--depth-mm", 6, "--operator", "linear", "--quiet")
+    assert "built" in again.output and "up to date: heightmap, relief, solid" in again.output
+
+
+def test_build_send_streams_the_program_to_the_emulator(tmp_path):
+    root = write_job(tmp_path / "job", TOML, SHAPES)
+    r = run("build", root, "--profile", "grbl-router", "--width-mm", 60, "--send",
+            "--port", "sim://grbl?speed=2000", "--quiet")
+    assert r.exit_code == 0, r.output
+    assert "gcode" in r.output and "sent" in r.output and "to grbl" in r.output
+    assert (root / "out" / "relief.gcode.journal").is_file()
+
+
+def test_send_needs_a_port_and_a_port_needs_send(tmp_path):
+    root = write_job(tmp_path / "job", TOML, SHAPES)
+    r = run("build", root, "--send")
+    assert r.exit_code == 2 and "--port" in r.stderr
+    r = run("build", root, "--port", "sim://grbl")
+    assert r.exit_code == 2 and "--send" in r.stderr
+    r = run("build", root, "--send", "--port", "sim://grbl", "--until", "relief")
+    assert r.exit_code == 2 and "--until relief" in r.stderr
+
+
+def test_send_refuses_an_export_only_profile(tmp_path):
+    root = write_job(tmp_path / "job", TOML, SHAPES)
+    r = run("build", root, "--profile", "polyjet", "--send", "--port", "sim://grbl", "--quiet")
+    assert r.exit_code == 2 and "no G-code" in r.stderr
