@@ -3,7 +3,7 @@ error bounds, beside fogleman/hmm's published figures; and the mesher comparison
 a full grid decimated by pymeshlab's quadric edge collapse to the same error).
 
     .venv/bin/python bench/solid.py                 # the size table (about two minutes)
-    .venv/bin/python bench/solid.py --compare       # the mesher comparison (a few minutes)
+    .venv/bin/python bench/solid.py --compare --sizes 0.25 1   # mesher comparison (~20 min)
     .venv/bin/python bench/solid.py --sizes 1 6     # fewer cases
 
 Input: the piazza example's heightmap (1200 x 800) resized (bilinear, so ramps stay planar and
@@ -98,7 +98,7 @@ def compare(g_path: str, megapixels: float, error_mm: float) -> dict:
     dev_del = surface.max_deviation(z, dv, dt)
     mid = _rss_kb("VmHWM")
     t1 = time.perf_counter()
-    qv, qt = surface.qem(z, error_mm)
+    qv, qt = surface.qem(z, error_mm, start=int(dt.shape[0]))
     t_qem = time.perf_counter() - t1
     dev_qem = surface.max_deviation(z, qv, qt)
     return {"megapixels": z.size / 1e6, "error_mm": error_mm,

@@ -138,3 +138,13 @@ def test_solid_loads_back_from_published_files(tmp_path: Path):
     assert np.allclose(np.sort(again.vertices, axis=0), np.sort(sol.vertices, axis=0), atol=1e-4)
     assert np.array_equal(again.relief.z, relief.z)
     assert again.report["triangles"] == sol.faces.shape[0]
+
+
+def test_quadric_decimation_comparison_meets_the_same_bound():
+    """The alternative mesher of the comparison (README) honours the bound it is given."""
+    rng = np.random.default_rng(3)
+    z = (np.cumsum(rng.standard_normal((40, 50)), axis=1) * 0.1 + 5.0).astype(np.float32)
+    dv, dt = surface.delatin(z, 0.05)
+    qv, qt = surface.qem(z, 0.05, start=dt.shape[0])
+    assert surface.max_deviation(z, qv, qt) <= 0.05 + 1e-6
+    assert qt.shape[0] >= dt.shape[0] * 0.8

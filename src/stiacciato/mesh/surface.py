@@ -45,10 +45,11 @@ def grid(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return verts.astype(np.float64), tris
 
 
-def qem(z: np.ndarray, max_error_mm: float, tolerance: float = 0.03) -> tuple[np.ndarray,
-                                                                              np.ndarray]:
+def qem(z: np.ndarray, max_error_mm: float, tolerance: float = 0.03,
+        start: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Full grid decimated by pymeshlab's quadric edge collapse to the fewest faces (bisection
-    on the target count) whose deviation from z stays within max_error_mm."""
+    on the target count, to `tolerance`) whose deviation from z stays within max_error_mm.
+    `start`, a face count to search up from by doubling (e.g. delatin's), saves decimations."""
     import pymeshlab
 
     gv, gt = grid(z)
@@ -65,6 +66,14 @@ def qem(z: np.ndarray, max_error_mm: float, tolerance: float = 0.03) -> tuple[np
 
     lo, hi = 2, int(gt.shape[0])
     best = (gv, gt)
+    if start is not None:
+        target = max(2, int(start))
+        while target < hi:
+            v, t = decimate(target)
+            if max_deviation(z, v, t) <= max_error_mm + 1e-6:
+                hi, best = target, (v, t)
+                break
+            lo, target = target, target * 2
     while hi - lo > max(16, int(lo * tolerance)):
         mid = (lo + hi) // 2
         v, t = decimate(mid)
