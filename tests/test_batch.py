@@ -127,3 +127,33 @@ on = "floor"
     for k in range(6):
         pipeline.build(root / f"j{k}", until="heightmap")
         assert not list((root / f"j{k}" / "out").glob(".build-*"))
+
+
+def test_each_edit_rebuilds_from_the_right_stage(tmp_path):
+    """A region's table -> from the heightmap; [relief] -> from the relief; the profile's
+    G-code settings -> the G-code alone."""
+    from stiacciato.profiles import PROFILES_DIR
+
+    root = write_job(tmp_path / "job", TOML + '\n[relief]\nwidth_mm = 60\n', SHAPES)
+    profile = tmp_path / "router.toml"
+    profile.write_text((PROFILES_DIR / "grbl-router.toml").read_text())
+
+    def build():
+        return pipeline.build(root, until="gcode", profile=str(profile))
+
+    assert build().ran == ("heightmap", "relief", "solid", "gcode")
+    assert build().ran == ()
+    text = profile.read_text()
+    assert "feed_mm_min" in text
+    import re
+    profile.write_text(re.sub(r"feed_mm_min = ([0-9.]+)",
+                              lambda m: f"feed_mm_min = {float(m.group(1)) + 1}", text, count=1))
+    assert build().ran == ("gcode",)
+    cfg = root / "job.toml"
+    cfg.write_text(cfg.read_text().replace("width_mm = 60", "width_mm = 62"))
+    assert build().ran == ("relief", "solid", "gcode")
+    cfg.write_text(cfg.read_text().replace("[regions.angel]\ntype = \"frontal\"\nheight = 0.35",
+                                           "[regions.angel]\ntype = \"frontal\"\nheight = 0.36"))
+    r = build()
+    assert r.ran == ("heightmap", "relief", "solid", "gcode")
+    assert r.report["regions"]["angel"]["g_ref"] == 0.36

@@ -37,9 +37,13 @@ def settings(ctx: Any) -> settings_mod.ReliefSettings:
 
 
 def fingerprint(ctx: Any) -> dict[str, Any]:
-    """What the relief reads besides the heightmap: [relief] + overrides, and the profile."""
+    """What the relief reads besides the heightmap: [relief] + overrides, and the profile's
+    size and tactile figures only, so that editing its tools or slicer settings rebuilds the
+    G-code alone."""
     p = ctx.profile
-    return {"settings": settings(ctx), "profile": p.values, "tactile_min_mm": p.tactile_min_mm}
+    return {"settings": settings(ctx), "profile": p.name, "work_area_mm": p.work_area_mm,
+            "max_span_mm": p.max_span_mm, "tactile_min_mm": p.tactile_min_mm,
+            "stock_mm": p.cnc.stock_thickness_mm if p.cnc is not None else None}
 
 
 def run(ctx: Any, heightmap: Heightmap) -> tuple[Relief, dict[str, Any]]:
