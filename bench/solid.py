@@ -5,11 +5,14 @@ a full grid decimated by pymeshlab's quadric edge collapse to the same error).
     .venv/bin/python bench/solid.py                 # the size table (about two minutes)
     .venv/bin/python bench/solid.py --compare --sizes 0.25 1   # mesher comparison (~20 min)
     .venv/bin/python bench/solid.py --sizes 1 6     # fewer cases
+    .venv/bin/python bench/solid.py --operator gradient   # curved surfaces: the hard case
 
 Input: the piazza example's heightmap (1200 x 800) resized (bilinear, so ramps stay planar and
 steps stay one or two samples wide) to each size, compressed with the default stiacciato and
-scaled to 180 mm wide, 8 mm deep on a 3 mm base, as `build` would. Each case runs in its own
-process so that its peak memory (VmHWM, all native allocations included) is its own. The time
+scaled to 180 mm wide, 8 mm deep on a 3 mm base, as `build` would (or with the gradient
+operator, whose curved surfaces need far more triangles; its compression is not timed). Each case runs in its own
+process so that its peak memory (VmHWM, all native allocations included, reset after the input
+is prepared) is its own. The time
 covers what the solid stage does: pydelatin, the deviation check at every sample, walls and
 back, manifold3d + edge-count checks, and the binary STL.
 """
@@ -45,7 +48,15 @@ def _rss_kb(field: str) -> int:
     return 0
 
 
-def _relief(g_path: str, megapixels: float):
+def _reset_peak() -> None:
+    """Reset VmHWM to the current RSS (Linux: 5 > /proc/self/clear_refs)."""
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+    except OSError:
+        pass
+
+
+def _relief(g_path: str, megapixels: float, operator: str = "stiacciato"):
     import cv2
     import numpy as np
 
@@ -57,7 +68,8 @@ def _relief(g_path: str, megapixels: float):
     f = (megapixels * 1e6 / (rows * cols)) ** 0.5
     size = (round(cols * f), round(rows * f))
     g = cv2.resize(g, size, interpolation=cv2.INTER_LINEAR) if f != 1 else g
-    h = compress.stiacciato(np.asarray(g, np.float64))
+    g = np.asarray(g, np.float64)
+    h = compress.gradient(g) if operator == "gradient" else compress.stiacciato(g)
     h /= h.max()
     z = (BASE_MM + DEPTH_MM * h).astype(np.float32)
     mpp = WIDTH_MM / (z.shape[1] - 1)
@@ -65,12 +77,13 @@ def _relief(g_path: str, megapixels: float):
                   labels=np.zeros(z.shape, np.int32), names=())
 
 
-def case(g_path: str, megapixels: float, error_mm: float) -> dict:
+def case(g_path: str, megapixels: float, error_mm: float, operator: str) -> dict:
     """One measurement (run in a child process)."""
     from stiacciato.mesh import export
     from stiacciato.mesh.stage import solidify
 
-    relief = _relief(g_path, megapixels)
+    relief = _relief(g_path, megapixels, operator)
+    _reset_peak()                       # the input's preparation is not the solid stage's
     before = _rss_kb("VmRSS")
     t0 = time.perf_counter()
     verts, faces, rep = solidify(relief, error_mm)
@@ -86,12 +99,13 @@ def case(g_path: str, megapixels: float, error_mm: float) -> dict:
             "stage_s": rep["timings_s"]}
 
 
-def compare(g_path: str, megapixels: float, error_mm: float) -> dict:
+def compare(g_path: str, megapixels: float, error_mm: float, operator: str) -> dict:
     """pydelatin vs full grid + quadric edge collapse at the same error (child process)."""
     from stiacciato.mesh import surface
 
-    relief = _relief(g_path, megapixels)
+    relief = _relief(g_path, megapixels, operator)
     z = relief.z
+    _reset_peak()
     t0 = time.perf_counter()
     dv, dt = surface.delatin(z, error_mm)
     t_del = time.perf_counter() - t0
@@ -146,12 +160,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", type=float, nargs="+", default=[1, 6, 24])
     ap.add_argument("--compare", action="store_true", help="the mesher comparison instead")
+    ap.add_argument("--operator", choices=("stiacciato", "gradient"), default="stiacciato",
+                    help="depth compression of the input (gradient: curved, many triangles)")
     ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child:
-        kind, g_path, mp, err = a.child
+        kind, g_path, mp, err, op = a.child
         fn = case if kind == "case" else compare
-        print(json.dumps(fn(g_path, float(mp), float(err))))
+        print(json.dumps(fn(g_path, float(mp), float(err), op)))
         return
     with tempfile.TemporaryDirectory() as tmp:
         g_path = _heightmap(Path(tmp))
@@ -162,7 +178,7 @@ def main() -> None:
                            "delatin MB", "QEM tris", "QEM s", "QEM MB", "QEM / delatin tris"))
             for mp in a.sizes:
                 for err in ERRORS_MM:
-                    r = _child("compare", g_path, mp, err)
+                    r = _child("compare", g_path, mp, err, a.operator)
                     d, q = r["delatin"], r["qem"]
                     table.add_row(f"{r['megapixels']:.2f}", f"{err:g}", f"{r['grid_triangles']:,}",
                                   f"{d['triangles']:,}", f"{d['seconds']:.2f}",
@@ -171,14 +187,14 @@ def main() -> None:
                                   f"{q['triangles'] / d['triangles']:.2f}")
             table.print()
             return
-        print("heightmap -> watertight STL (the solid stage), beside fogleman/hmm's README "
-              "figures\n")
+        print(f"heightmap -> watertight STL (the solid stage), {a.operator} relief, beside "
+              "fogleman/hmm's README figures\n")
         table = Table(("MP", "samples", "error mm (e)", "seconds", "peak MB", "triangles",
                        "deviation mm", "watertight", "hmm MP", "hmm e", "hmm s",
                        "hmm triangles"))
         for mp in a.sizes:
             for err, hmm_e in zip(ERRORS_MM, (0.01, 0.001)):
-                r = _child("case", g_path, mp, err)
+                r = _child("case", g_path, mp, err, a.operator)
                 near = _hmm_near(r["megapixels"])
                 hs, ht = HMM[near][hmm_e]
                 table.add_row(f"{r['megapixels']:.1f}", "x".join(map(str, r["shape"][::-1])),
