@@ -21,7 +21,7 @@ Method, in the order it runs:
 5. Refusal, not a guess, when the inliers are not the picture of converging lines: too few
    distinct directions through V (a grid of parallel lines gives two), or a count of distinct
    lines that chance alone explains (an a-contrario test: how many hypotheses would gather as
-   many lines from segments of random direction) with fewer than three long (4 % of the
+   many lines from segments of random direction) with fewer than five long (4 % of the
    diagonal) segments among them.
 """
 
@@ -241,8 +241,8 @@ def _vanishing_points(seg: np.ndarray, tol: np.ndarray, hypotheses: int, k_max: 
     j = rng.choice(n, size=hypotheses, p=prob)
     keep = i != j
     cand = np.cross(lines[i[keep]], lines[j[keep]])
-    cand /= np.linalg.norm(cand, axis=1, keepdims=True)
-    cand = cand[np.all(np.isfinite(cand), axis=1)]
+    size = np.linalg.norm(cand, axis=1)
+    cand = cand[size > 1e-12] / size[size > 1e-12, None]    # identical lines meet nowhere
     support = np.clip(1.0 - (_endpoint_distance(seg, cand) / tol) ** 2, 0.0, None)
     support *= length[None, :]                                  # (H, N)
     inside = _inside(cand, window)
@@ -312,7 +312,7 @@ def detect(
     refine_deg: float = 2.0,
     ambiguous: float = 2.0,
     long_share: float = 0.04,
-    min_long: int = 3,
+    min_long: int = 5,
 ) -> AutoVP:
     """The dominant vanishing point in or near the frame, or a StiacciatoError saying why not.
 
