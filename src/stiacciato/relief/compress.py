@@ -14,7 +14,7 @@ from scipy import fft
 
 from .settings import ReliefSettings
 
-EPS = 1e-12   # ties in h below float64 rounding of a [0, 1] quantity (1e-11 mm at 10 mm depth)
+EPS = 1e-9    # ties in h: far below anything physical (1e-8 mm at 10 mm depth), above rounding
 
 
 def compress(g: np.ndarray, settings: ReliefSettings) -> np.ndarray:
@@ -77,12 +77,60 @@ def gradient(g: np.ndarray, alpha: float = 0.1) -> np.ndarray:
     h -= h.min()
     background = g <= 0.0
     if background.any():
-        # the background (G = 0) is the lowest level of the scene: pin it at 0, and clip the
-        # rest at 0 (a monotone map) so nothing sinks below it
-        h -= h[background].mean()
-        h = np.maximum(h, 0.0)
+        # the background (G = 0) is the base: one level, 0. Separate pieces of it (sky above,
+        # floor gaps below) come out of the Neumann solve at different levels; subtracting the
+        # harmonic function equal to h on the background turns the solution into the Dirichlet
+        # one (background pinned at 0) without touching the reconstructed gradients elsewhere.
+        h -= level_background(h, background)
+        h = np.maximum(h, 0.0)          # a monotone clip: nothing sinks below the base
         h[background] = 0.0
-    return keep_neighbour_order(g, h)
+    return keep_neighbour_order(g, _normalise(h))    # tolerances are in units of the depth
+
+
+def level_background(h: np.ndarray, background: np.ndarray, side: int = 256) -> np.ndarray:
+    """The harmonic function c (Laplace's equation off the background, zero flux at the image
+    border) with c = h on the background, solved on a grid of at most `side` cells a side —
+    c is smooth, so bilinear upsampling loses nothing that matters — by a sparse direct solve."""
+    import cv2
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.linalg import spsolve
+
+    rows, cols = h.shape
+    f = min(1.0, side / max(rows, cols))
+    cr, cc = max(2, round(rows * f)), max(2, round(cols * f))
+    bg = background.astype(np.float32)
+    weight = cv2.resize(bg, (cc, cr), interpolation=cv2.INTER_AREA)
+    value = cv2.resize((h * background).astype(np.float32), (cc, cr), interpolation=cv2.INTER_AREA)
+    fixed = weight > 0.0
+    if not fixed.any():
+        return np.full_like(h, float(h[background].mean()))
+    target = np.where(fixed, value / np.maximum(weight, 1e-12), 0.0).astype(np.float64).ravel()
+    n = cr * cc
+    idx = np.arange(n).reshape(cr, cc)
+    fr = fixed.ravel()
+    ii, jj, vv = [], [], []
+    deg = np.zeros(n)
+    for a, b in ((idx[:, :-1], idx[:, 1:]), (idx[:-1, :], idx[1:, :])):
+        a, b = a.ravel(), b.ravel()
+        deg[a] += 1
+        deg[b] += 1
+        ii += [a, b]
+        jj += [b, a]
+        vv += [np.full(a.size, -1.0), np.full(a.size, -1.0)]
+    i = np.concatenate(ii)
+    j = np.concatenate(jj)
+    v = np.concatenate(vv)
+    free_row = ~fr[i]                    # Laplacian rows only for the free cells
+    i, j, v = i[free_row], j[free_row], v[free_row]
+    diag = np.arange(n)
+    dvals = np.where(fr, 1.0, deg)       # identity rows pin the background cells
+    A = coo_matrix((np.concatenate((v, dvals)), (np.concatenate((i, diag)),
+                                                 np.concatenate((j, diag)))), shape=(n, n))
+    rhs = np.where(fr, target, 0.0)
+    c = spsolve(A.tocsr(), rhs).reshape(cr, cc).astype(np.float32)
+    if f == 1.0:
+        return c.astype(np.float64)
+    return cv2.resize(c, (cols, rows), interpolation=cv2.INTER_LINEAR).astype(np.float64)
 
 
 def keep_neighbour_order(g: np.ndarray, h: np.ndarray, passes: int = 3000) -> np.ndarray:
