@@ -76,3 +76,18 @@ def test_settings_defaults():
     assert s.operator == "stiacciato" and s.lift is True
     assert s.stiacciato == Stiacciato()
     assert isinstance(s, ReliefSettings)
+
+
+def test_gradient_keeps_every_piece_of_background_on_the_base():
+    """Background left and right: the Neumann solve leaves them at different levels; the
+    harmonic correction pins both at 0 while the ramp stays straight and nothing is clipped."""
+    g = np.zeros((40, 200))
+    g[:, 20:100] = np.linspace(0.05, 0.4, 80)[None, :]
+    g[:, 100:180] = 0.8
+    h = compress.gradient(g, alpha=0.1)
+    assert np.all(h[g == 0] == 0.0)
+    assert np.all(h[g > 0] > 0.0)                        # no region flattened onto the base
+    ramp = h[20, 22:98]
+    assert np.all(np.diff(ramp) > 0)
+    assert np.allclose(np.diff(ramp), np.diff(ramp).mean(), rtol=0.05)
+    assert compress.inversions(g, h)[0] == 0
