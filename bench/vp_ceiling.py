@@ -65,7 +65,7 @@ def main() -> int:
                            if np.hypot(x - v[0], y - v[1]) > 1.0]).reshape(-1, 3)
         e, p = consensus_floor(image, v, others, args.radius)
         errs.append(e)
-        print(f"{name:10s}  consensus optimum ({p[0]:6.1f}, {p[1]:6.1f}) is {e:5.1f} px from the truth")
+        print(f"{name:10s}  consensus optimum ({p[0]:6.1f}, {p[1]:6.1f}), {e:5.1f} px from the truth")
     errs = np.array(errs)
     print(f"\nfloor over {len(errs)} images: median {np.median(errs):.2f} px, 90th percentile "
           f"{np.percentile(errs, 90, method='higher'):.2f} px, within 10 px "

@@ -113,3 +113,16 @@ def test_york_sample_image():
     found = autovp.detect(cv2.imread(str(data / "P1040839.jpg")))
     gt = np.asarray(truth["in_frame_vps"])
     assert np.min(np.hypot(*(gt - found.point).T)) < 10
+
+
+@pytest.mark.parametrize("name", ["P1020819", "P1040795", "P1080015", "P1080056"])
+def test_york_photographs_are_answered(name):
+    """Photographs whose many short segments drown the a-contrario test: their long converging
+    segments carry the answer (these four were refused before the long-segment rule)."""
+    data = SHARED / "vp-benchmark"
+    if not (data / "ground-truth.json").is_file():
+        pytest.skip(f"{data} not present (the York Urban sample lives outside the repository)")
+    truth = json.loads((data / "ground-truth.json").read_text())["images"][name]
+    found = autovp.detect(cv2.imread(str(data / f"{name}.jpg")))
+    gt = np.asarray(truth["in_frame_vps"])
+    assert np.min(np.hypot(*(gt - found.point).T)) < 25

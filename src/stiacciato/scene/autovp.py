@@ -364,8 +364,8 @@ def detect(
     if dirs < min_directions or (nfa > max_nfa and long_inl < min_long):
         raise StiacciatoError(
             f"no vanishing point: the best candidate gathers {inl} segments on {dirs} distinct "
-            f"lines ({long_inl} long), which chance explains (NFA {nfa:.2g}); the picture shows no converging "
-            "lines - draw perspective lines or give vanishing_point")
+            f"lines ({long_inl} long), which chance explains (NFA {nfa:.2g}); the picture shows "
+            "no converging lines - draw perspective lines or give vanishing_point")
     confidence = 1.0 - 10.0 ** (log_nfa / 10.0) if log_nfa < 0 else 0.0
     point = (v * f + centre) / scale
     return AutoVP(
