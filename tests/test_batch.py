@@ -78,6 +78,26 @@ def test_missing_path_is_refused(tmp_path):
     assert r.exit_code == 2 and "no such job" in r.stderr
 
 
+def _wait_for_group_to_die(pgid: int, timeout: float = 20.0) -> None:
+    """SIGKILL is asynchronous: wait until no live (non-zombie) process of the group is left."""
+    from pathlib import Path
+
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        alive = False
+        for stat in Path("/proc").glob("[0-9]*/stat"):
+            try:
+                fields = stat.read_text().rsplit(")", 1)[1].split()
+            except (OSError, IndexError):
+                continue
+            if int(fields[2]) == pgid and fields[0] != "Z":
+                alive = True
+                break
+        if not alive:
+            return
+        time.sleep(0.05)
+
+
 def test_killing_a_batch_leaves_no_half_written_outputs(tmp_path):
     root = tmp_path / "jobs"
     big = (3000, 2000)
@@ -109,6 +129,7 @@ on = "floor"
         time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
+    _wait_for_group_to_die(proc.pid)
     published = 0
     for k in range(6):
         out = root / f"j{k}" / "out"
