@@ -90,6 +90,7 @@ def main() -> None:
     ap.add_argument("--copies", type=int, default=4)
     ap.add_argument("--megapixels", type=float, default=6.0)
     ap.add_argument("--until", default=None)
+    ap.add_argument("--repeats", type=int, default=2, help="runs of each; the fastest counts")
     args = ap.parse_args()
     sys.path.insert(0, str(REPO / "src"))
     from stiacciato import batch
@@ -104,17 +105,21 @@ def main() -> None:
         w, h = cv2.imread(str(first / "painting.png")).shape[1::-1]
         print(f"{args.copies} copies of jobs/piazza at {w}x{h} ({w * h / 1e6:.1f} MP), "
               f"until {args.until or 'solid'}")
-        times = {}
-        for workers in (1, 2):
-            t0 = time.perf_counter()
-            result = batch.run([root], workers=workers, until=args.until, force=True)
-            times[workers] = time.perf_counter() - t0
-            bad = [o for o in result.outcomes if o.status != "built"]
-            if bad:
-                raise SystemExit(f"failed: {bad[0].job}: {bad[0].error}")
-            per_job = [round(o.seconds, 2) for o in result.outcomes]
-            print(f"  -j {workers}: {times[workers]:6.1f} s wall  (per job {per_job})")
-        print(f"  speed-up -j 2 over -j 1: {times[1] / times[2]:.2f}x")
+        batch.run([first], workers=1, until=args.until, force=True)   # warm the caches
+        times: dict[int, float] = {}
+        for rep in range(args.repeats):
+            for workers in ((1, 2) if rep % 2 == 0 else (2, 1)):
+                t0 = time.perf_counter()
+                result = batch.run([root], workers=workers, until=args.until, force=True)
+                wall = time.perf_counter() - t0
+                times[workers] = min(wall, times.get(workers, wall))
+                bad = [o for o in result.outcomes if o.status != "built"]
+                if bad:
+                    raise SystemExit(f"failed: {bad[0].job}: {bad[0].error}")
+                per_job = [round(o.seconds, 2) for o in result.outcomes]
+                print(f"  -j {workers}: {wall:6.1f} s wall  (per job {per_job})")
+        print(f"  best: -j 1 {times[1]:.1f} s, -j 2 {times[2]:.1f} s; "
+              f"speed-up -j 2 over -j 1: {times[1] / times[2]:.2f}x")
 
 
 if __name__ == "__main__":
