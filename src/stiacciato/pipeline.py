@@ -34,6 +34,7 @@ from .errors import StiacciatoError
 from .files import write_json
 from .fingerprint import digest
 from .job import config as config_mod
+from .job.loader import resolve_root
 from .job.model import Job, JobConfig
 
 Progress = Callable[[str, float | None], None]  # (message, fraction done or None)
@@ -123,12 +124,7 @@ def build(
     if until not in names:
         raise StiacciatoError(f"unknown stage '{until}' (stages: {', '.join(names)})")
     t0 = time.perf_counter()
-    root = Path(job_dir)
-    if root.is_file() and root.name == "job.toml":
-        root = root.parent
-    if not root.is_dir():
-        raise StiacciatoError("job folder not found", file=root)
-    root = root.resolve()
+    root = resolve_root(job_dir)
     cfg = config_mod.read(root / "job.toml")
     out_dir = Path(out).resolve() if out is not None else root / "out"
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -13,13 +13,18 @@ from . import labelmap, labelme
 from .model import Job, RegionSpec
 
 
-def load(job_dir: str | Path) -> Job:
+def resolve_root(job_dir: str | Path) -> Path:
+    """The job folder named by a folder or its job.toml, absolute."""
     root = Path(job_dir)
     if root.is_file() and root.name == "job.toml":
         root = root.parent
     if not root.is_dir():
         raise StiacciatoError("job folder not found", file=root)
-    root = root.resolve()
+    return root.resolve()
+
+
+def load(job_dir: str | Path) -> Job:
+    root = resolve_root(job_dir)
     cfg = config_mod.read(root / "job.toml")
     image = read_image(cfg.image)
     if image.dtype not in (np.uint8, np.uint16):

@@ -102,3 +102,18 @@ class Eta:
             return None
         rate = (acked - a0) / (now - t0)
         return (total - acked) / rate
+
+
+class Throttle:
+    """At most one progress report per `interval_s` (the display needs no more; the link does)."""
+
+    def __init__(self, interval_s: float = 0.1) -> None:
+        self.interval_s = interval_s
+        self._last = float("-inf")
+
+    def ready(self, force: bool = False) -> bool:
+        now = time.monotonic()
+        if not force and now - self._last < self.interval_s:
+            return False
+        self._last = now
+        return True

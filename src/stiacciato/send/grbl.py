@@ -16,7 +16,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from ..errors import StiacciatoError
-from .common import Cancel, Eta, Progress, ProgressFn, SendResult, SendStopped
+from .common import Cancel, Eta, Progress, ProgressFn, SendResult, SendStopped, Throttle
 from .gcode import Line, Program
 from .journal import Journal
 from .link import Link, LinkLost
@@ -173,7 +173,7 @@ class GrblStreamer:
         self.status: Status | None = None
         self.progress = Progress("grbl", total=0)
         self._eta = Eta()
-        self._last_progress = 0.0
+        self._throttle = Throttle()
         self._started = False
         self.sent = 0
         self.acked = 0
@@ -217,12 +217,8 @@ class GrblStreamer:
         return ack, got[:-1]
 
     def _emit(self, force: bool = False) -> None:
-        if self.on_progress is None:
+        if self.on_progress is None or not self._throttle.ready(force):
             return
-        now = time.monotonic()
-        if not force and now - self._last_progress < 0.1:
-            return
-        self._last_progress = now
         p = self.progress
         if self.status is not None:
             p.state = self.status.state

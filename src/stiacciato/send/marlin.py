@@ -15,7 +15,7 @@ from collections import OrderedDict, deque
 from dataclasses import dataclass
 
 from ..errors import StiacciatoError
-from .common import Cancel, Eta, Progress, ProgressFn, SendResult, SendStopped
+from .common import Cancel, Eta, Progress, ProgressFn, SendResult, SendStopped, Throttle
 from .gcode import Line, Program, is_long, marlin_frame
 from .journal import Journal
 from .link import Link, LinkLost
@@ -72,7 +72,7 @@ class MarlinStreamer:
         self.temperatures: dict[str, tuple[float, float]] = {}
         self.progress = Progress("marlin")
         self._eta = Eta()
-        self._last_progress = 0.0
+        self._throttle = Throttle()
         self.history: OrderedDict[int, _Sent] = OrderedDict()
         self.next_n = 1
         self.sent = self.acked = self.bytes_sent = self.resends = 0
@@ -86,12 +86,8 @@ class MarlinStreamer:
         self.bytes_sent += len(data)
 
     def _emit(self, force: bool = False) -> None:
-        if self.on_progress is None:
+        if self.on_progress is None or not self._throttle.ready(force):
             return
-        now = time.monotonic()
-        if not force and now - self._last_progress < 0.1:
-            return
-        self._last_progress = now
         p = self.progress
         p.sent, p.acked, p.line, p.complete = self.sent, self.acked, self._acked_line, self._complete
         p.temperatures = dict(self.temperatures)
