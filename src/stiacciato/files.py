@@ -20,18 +20,39 @@ from .errors import StiacciatoError
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a temporary path beside `path`; rename it over `path` only if the block succeeds."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
+    if path.is_dir():
+        raise StiacciatoError("is a folder: give a file name to write", file=path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix,
+                                   dir=path.parent)
+    except OSError as err:
+        blocked = next((a for a in path.parents if a.exists() and not a.is_dir()), None)
+        reason = f"{blocked} is a file, not a folder" if blocked is not None else err.strerror
+        raise StiacciatoError(f"cannot write here: {reason}", file=path) from None
     os.close(fd)
     tmp_path = Path(tmp)
     try:
         yield tmp_path
-        with open(tmp_path, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp_path, path)
+        try:
+            with open(tmp_path, "rb+") as fh:
+                os.fsync(fh.fileno())
+            os.chmod(tmp_path, 0o666 & ~_UMASK)  # mkstemp makes 0600; outputs are plain files
+            os.replace(tmp_path, path)
+        except OSError as err:
+            raise StiacciatoError(f"cannot write: {err.strerror}", file=path) from None
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
+
+
+def _read_umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _read_umask()  # read once, at import: os.umask can only be read by setting it
 
 
 def write_bytes(path: str | Path, data: bytes) -> None:
@@ -66,7 +87,11 @@ def write_npy(path: str | Path, array: np.ndarray) -> None:
 def write_image(path: str | Path, image: np.ndarray) -> None:
     """Write any image OpenCV encodes (8 or 16 bit PNG); the format follows the suffix."""
     path = Path(path)
-    ok, buf = cv2.imencode(path.suffix or ".png", image)
+    try:
+        ok, buf = cv2.imencode(path.suffix or ".png", image)
+    except cv2.error:
+        raise StiacciatoError(f"cannot write a '{path.suffix}' image (use .png or .jpg)",
+                              file=path) from None
     if not ok:
         raise StiacciatoError("could not encode image", file=path)
     write_bytes(path, buf.tobytes())
@@ -81,9 +106,14 @@ def write_png16(path: str | Path, g: np.ndarray) -> None:
 def read_image(path: str | Path, *, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
     """Read an image at its own bit depth; a missing or unreadable file is a user error."""
     path = Path(path)
+    if path.is_dir():
+        raise StiacciatoError("is a folder, not an image", file=path)
     if not path.is_file():
         raise StiacciatoError("file not found", file=path)
-    data = np.fromfile(path, dtype=np.uint8)
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except OSError as err:
+        raise StiacciatoError(f"cannot read: {err.strerror}", file=path) from None
     image = cv2.imdecode(data, flags) if data.size else None
     if image is None:
         raise StiacciatoError("not an image OpenCV can read (corrupt or unknown format)", file=path)

@@ -19,12 +19,17 @@ def file_digest(path: str | Path) -> str:
         st = p.stat()
     except OSError:
         return "missing"
+    if not p.is_file():
+        return "not a file"   # the stage that reads it says so, naming it
     key = (str(p.resolve()), st.st_size, st.st_mtime_ns)
     if key not in _file_cache:
         h = hashlib.sha256()
-        with open(p, "rb") as fh:
-            while chunk := fh.read(_CHUNK):
-                h.update(chunk)
+        try:
+            with open(p, "rb") as fh:
+                while chunk := fh.read(_CHUNK):
+                    h.update(chunk)
+        except OSError:
+            return "unreadable"
         _file_cache[key] = h.hexdigest()
     return _file_cache[key]
 

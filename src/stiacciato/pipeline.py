@@ -76,7 +76,13 @@ class StageContext:
         """The machine profile: --profile, else the job's `profile`, else the default."""
         if self._profile is None:
             name = self.profile_name or self.config.profile or profiles_mod.DEFAULT_PROFILE
-            self._profile = profiles_mod.load(name, base=self.root)
+            try:
+                self._profile = profiles_mod.load(name, base=self.root)
+            except StiacciatoError as err:
+                if err.file is not None or self.profile_name or not self.config.profile:
+                    raise
+                # the job's own `profile = ...` names none: say where it was written
+                raise StiacciatoError(err.message, file=self.config.path) from None
         return self._profile
 
 
@@ -127,10 +133,19 @@ def build(
     root = resolve_root(job_dir)
     cfg = config_mod.read(root / "job.toml")
     out_dir = Path(out).resolve() if out is not None else root / "out"
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise StiacciatoError("the output folder is a file", file=out_dir)
+    created = not out_dir.exists()
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        stage_dir = Path(tempfile.mkdtemp(prefix=f".build-{os.getpid()}-", dir=out_dir))
+    except OSError as err:
+        if created:
+            _remove_if_empty(out_dir)
+        raise StiacciatoError(f"cannot write the output folder: {err.strerror}",
+                              file=out_dir) from None
     _clean_stale_staging(out_dir)
     old = {} if force else read_report(out_dir)
-    stage_dir = Path(tempfile.mkdtemp(prefix=f".build-{os.getpid()}-", dir=out_dir))
     ctx = StageContext(root=root, config=cfg, out_dir=out_dir, stage_dir=stage_dir,
                        profile_name=profile, options=dict(options or {}),
                        progress=progress or _quiet)
@@ -193,11 +208,35 @@ def build(
         report["stage_keys"] = keys
         report["timings_s"] = {**timings, "total": round(time.perf_counter() - t0, 4)}
         write_json(stage_dir / "report.json", report)
+        _refuse_overwriting_inputs(ctx, stage_dir, out_dir, stale)
         _publish(stage_dir, out_dir, stale)
+        created = False
     finally:
         shutil.rmtree(stage_dir, ignore_errors=True)
+        if created:   # a failed first build leaves no empty out/ behind
+            _remove_if_empty(out_dir)
     return BuildResult(out_dir=out_dir, report=report, ran=tuple(ran), skipped=tuple(skipped),
                        results=results)
+
+
+def _remove_if_empty(folder: Path) -> None:
+    try:
+        folder.rmdir()
+    except OSError:
+        pass
+
+
+def _refuse_overwriting_inputs(ctx: StageContext, stage_dir: Path, out_dir: Path,
+                               stale: set[str]) -> None:
+    """An output folder holding the job's own files (`--out JOB`) must not replace or delete
+    them: an input named like an output (a label map called labels.png) would be lost."""
+    cfg = ctx.config
+    inputs = {p.resolve() for p in (cfg.path, cfg.image, cfg.labelme, cfg.labels) if p is not None}
+    touched = _files(stage_dir) | stale
+    for rel in sorted(touched):
+        if (out_dir / rel).resolve() in inputs:
+            raise StiacciatoError(f"the build would overwrite the job's input {rel} in the output "
+                                  f"folder: give another --out", file=out_dir / rel)
 
 
 def _up_to_date(old: dict[str, Any], name: str, fp: str, out_dir: Path) -> bool:

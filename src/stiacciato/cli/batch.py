@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from .. import batch
+from ..errors import StiacciatoError
 from ..files import write_json
 
 
@@ -26,6 +27,11 @@ from ..files import write_json
 def command(paths: tuple[Path, ...], workers: int | None, until: str | None, profile: str | None,
             keep_going: bool, force: bool, json_path: Path, quiet: bool) -> None:
     """Build every job found in PATHS on a process pool; rebuild only what changed."""
+    blocked = next((a for a in json_path.parents if a.exists() and not a.is_dir()), None)
+    if json_path.is_dir() or blocked is not None:   # say so before building, not after
+        raise StiacciatoError("--json must name a file to write"
+                              + (f" ({blocked} is a file)" if blocked is not None else
+                                 ", not a folder"), file=json_path)
     rows: dict[str, list[str]] = {}
     started: dict[str, float] = {}
     finished: set[str] = set()

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from ..errors import StiacciatoError
 from ..files import read_image, write_image
 from ..scene import autovp
 
@@ -19,7 +20,12 @@ from ..scene import autovp
 def command(image: Path, as_json: bool, out: Path | None) -> None:
     """Print the vanishing point V of IMAGE (x, y in pixels), its support and confidence."""
     picture = read_image(image)
-    found = autovp.detect(picture)
+    try:
+        found = autovp.detect(picture)
+    except StiacciatoError as err:
+        if err.file is not None:
+            raise
+        raise StiacciatoError(err.message, file=image) from None
     if out is not None:
         write_image(out, autovp.draw(picture, found))
     if as_json:

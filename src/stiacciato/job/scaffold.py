@@ -146,7 +146,10 @@ def scaffold(image: str | Path, job_dir: str | Path, *, title: str | None = None
         raise StiacciatoError("is a file, not a folder", file=root)
     picture = read_image(image, flags=cv2.IMREAD_UNCHANGED)
     h, w = picture.shape[:2]
-    root.mkdir(parents=True, exist_ok=True)
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise StiacciatoError(f"cannot make the job folder: {err.strerror}", file=root) from None
     rel_image = Path(os.path.relpath(image.resolve(), root.resolve())).as_posix()
 
     detected, refusal = None, None
