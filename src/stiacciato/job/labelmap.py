@@ -20,6 +20,9 @@ def read(path: Path, specs: dict[str, RegionSpec], size: tuple[int, int]
         raise StiacciatoError(f"label map is {raw.shape[1]}x{raw.shape[0]} but the image is "
                               f"{width}x{height}", file=path)
     if raw.ndim == 2:
+        if raw.dtype not in (np.uint8, np.uint16):
+            raise StiacciatoError(f"an indexed label map holds 8 or 16 bit whole numbers, not "
+                                  f"{raw.dtype}", file=path)
         return _indexed(raw, specs, path)
     if raw.ndim == 3 and raw.shape[2] in (3, 4) and raw.dtype == np.uint8:
         return _coloured(raw[:, :, 2::-1][:, :, :3], specs, path)  # BGR(A) -> RGB

@@ -95,13 +95,22 @@ def parse(data: Any, path: Path) -> Annotation:
     return Annotation(tuple(shapes), tuple(lines), size, data)
 
 
+MAX_COORD = 1e6  # pixels: far beyond any painting, well inside what cv2 draws with int32
+
+
 def _points(v: Any, where: str, path: Path) -> np.ndarray:
-    try:
-        pts = np.asarray(v, dtype=np.float64)
-    except (TypeError, ValueError):
-        pts = np.empty((0,))
-    if pts.ndim != 2 or pts.shape[1] != 2 or not np.isfinite(pts).all():
-        raise StiacciatoError(f"{where}: points must be a list of [x, y]", file=path)
+    numbers = isinstance(v, list) and all(
+        isinstance(p, list) and len(p) == 2
+        and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in p) for p in v)
+    if not numbers:
+        raise StiacciatoError(f"{where}: points must be a list of [x, y] numbers", file=path)
+    pts = np.asarray(v, dtype=np.float64).reshape(-1, 2)
+    if not np.isfinite(pts).all():
+        raise StiacciatoError(f"{where}: points must be finite numbers (NaN or infinity found)",
+                              file=path)
+    if pts.size and np.abs(pts).max() > MAX_COORD:
+        raise StiacciatoError(f"{where}: a point lies {np.abs(pts).max():.3g} px away, beyond "
+                              f"±{MAX_COORD:.0e} px: not a position in the picture", file=path)
     return pts
 
 

@@ -13,6 +13,10 @@ from . import labelmap, labelme
 from .model import Job, RegionSpec
 
 
+NO_REGIONS = ("has no regions yet: draw them in LabelMe (polygons, rectangles or circles, "
+              "each labelled)")
+
+
 def resolve_root(job_dir: str | Path) -> Path:
     """The job folder named by a folder or its job.toml, absolute."""
     root = Path(job_dir)
@@ -53,6 +57,8 @@ def load(job_dir: str | Path) -> Job:
                 raise StiacciatoError("'label'/'color' name label-map values; this job uses LabelMe "
                                       "polygons", file=cfg.path, region=spec.label)
         missing = sorted(set(cfg.regions) - set(names))
+        if missing and not names:
+            raise StiacciatoError(NO_REGIONS, file=cfg.labelme)
         if missing:
             raise StiacciatoError(f"has a table in job.toml but no shape in {cfg.labelme.name}",
                                   file=cfg.path, region=missing[0])

@@ -30,6 +30,13 @@ def solve(job: Job, vp: Point) -> tuple[tuple[Plane, ...], list[planes.PlaneFunc
     index = {n: i + 1 for i, n in enumerate(names)}
     st = stats_mod.gather(labels, len(names))
     mains = [s.label for s in job.regions if s.main]
+    if not names:
+        from ..job.loader import NO_REGIONS
+
+        if job.config.labelme is not None:
+            raise StiacciatoError(NO_REGIONS, file=job.config.labelme)
+        raise StiacciatoError("has no regions: every pixel is 0 (unlabelled)",
+                              file=job.config.labels)
     if not mains:
         raise StiacciatoError("no main plane: mark the ground's region with main = true",
                               file=job.config.path)

@@ -36,7 +36,13 @@ def resolve_vanishing_point(job: Job) -> tuple[Point, dict[str, Any], np.ndarray
     except ImportError:
         autovp = None  # type: ignore[assignment]
     if autovp is not None and hasattr(autovp, "for_job"):
-        detected, extra, picture = autovp.for_job(job.image, job.lines, given, cfg.auto_vanishing)
+        try:
+            detected, extra, picture = autovp.for_job(job.image, job.lines, given,
+                                                      cfg.auto_vanishing)
+        except StiacciatoError as err:   # the detector's refusal: say whose picture it was
+            if err.file is not None:
+                raise
+            raise StiacciatoError(err.message, file=cfg.image) from None
         section.update(extra)
         if detected is not None:  # for_job returns a V only where it is the one to use
             given = detected
