@@ -109,6 +109,9 @@ def resolve(name_or_path: str | Path, base: Path | None = None) -> Path:
     for c in candidates:
         if c.is_file():
             return c
+    for c in candidates[:-1]:
+        if c.is_dir():
+            raise StiacciatoError("is a folder, not a profile .toml file", file=c)
     names = ", ".join(p.stem for p in available())
     raise StiacciatoError(f"no profile '{text}' (known: {names})")
 
@@ -117,6 +120,10 @@ def load(name_or_path: str | Path, base: Path | None = None) -> Profile:
     path = resolve(name_or_path, base)
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise StiacciatoError("not UTF-8 text (a profile is a TOML file)", file=path) from None
+    except OSError as err:
+        raise StiacciatoError(f"cannot read: {err.strerror}", file=path) from None
     except tomllib.TOMLDecodeError as err:
         raise StiacciatoError(f"malformed TOML: {err}", file=path) from None
     return parse(data, path)

@@ -20,6 +20,7 @@ def command(job: Path) -> None:
     vp, section, _ = resolve_vanishing_point(j)
     planes, _ = solve(j, vp)
     h, w = j.labels.shape
+    _check_stage_tables(j)
     click.echo(f"{j.root}: {w}x{h}, {len(planes)} regions, "
                f"V = ({vp[0]:.2f}, {vp[1]:.2f}) from {section.get('source', 'detector')}")
     for warning in section.get("warnings", []):
@@ -43,3 +44,21 @@ def command(job: Path) -> None:
 
     for root in by_master.get(None, []):
         show(root, 0)
+
+
+def _check_stage_tables(j) -> None:
+    """[relief], [solid], [gcode] and the job's profile, as the build would read them, and the
+    relief's size against the machine: a check that passes leaves the build nothing to refuse
+    in job.toml's own values."""
+    from ..fab import stage as gcode_stage
+    from ..mesh import stage as solid_stage
+    from ..pipeline import StageContext
+    from ..relief import scale
+    from ..relief import stage as relief_stage
+
+    ctx = StageContext(root=j.root, config=j.config, out_dir=j.root / "out",
+                       stage_dir=j.root / "out")        # read only: nothing is written
+    relief = relief_stage.settings(ctx)
+    scale.fit(j.labels.shape, relief, ctx.profile, file=j.config.path)
+    solid_stage.fingerprint(ctx)
+    gcode_stage.settings(ctx)

@@ -11,6 +11,7 @@ split_tools (bool: one file per tool instead of M0 pauses), simulate (bool), rap
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -50,8 +51,47 @@ def settings(ctx) -> dict[str, Any]:
             if not ok:
                 raise StiacciatoError(f"'gcode.{key}' has the wrong type "
                                       f"({type(value).__name__})", file=where)
+            _check_value(key, value, where)
             merged[key] = value
+    _check_tools(ctx, merged, path if any(k in table for k in ("finish_tool", "rough_tool"))
+                 else None)
     return merged
+
+
+_OPTION_NAMES = {"stepover_mm": "--stepover", "allowance_mm": "--allowance",
+                 "direction": "--direction"}
+
+
+def _check_value(key: str, value: Any, where: Path | None) -> None:
+    """Impossible values are refused where they are read, naming job.toml or the option."""
+    name = f"gcode.{key}" if where is not None else _OPTION_NAMES.get(key, key)
+    problem = None
+    if key == "direction" and value not in toolpath.DIRECTIONS:
+        problem = f"must be one of {', '.join(toolpath.DIRECTIONS)}, not {value!r}"
+    elif key in ("stepover_mm", "rapid_mm_min") and not (math.isfinite(value) and value > 0):
+        problem = f"must be a positive number, not {value!r}"
+    elif key == "allowance_mm" and not (math.isfinite(value) and value >= 0):
+        problem = f"must be zero or more, not {value!r}"
+    elif key in ("finish_tool", "rough_tool") and not value:
+        problem = "must name a tool of the profile"
+    if problem:
+        raise StiacciatoError(f"{name} {problem}", file=where)
+
+
+def _check_tools(ctx, merged: dict[str, Any], where: Path | None) -> None:
+    """Tool names must be the profile's (CNC profiles; other kinds use no tools)."""
+    names = [merged[k] for k in ("finish_tool", "rough_tool") if k in merged]
+    if not names:
+        return
+    prof = getattr(ctx, "profile", None)
+    cnc = getattr(prof, "cnc", None)
+    if cnc is None:
+        return
+    known = [t.name for t in cnc.tools]
+    for name in names:
+        if name not in known:
+            raise StiacciatoError(f"no tool '{name}' in profile {prof.name} "
+                                  f"(tools: {', '.join(known)})", file=where)
 
 
 def fingerprint(ctx) -> dict[str, Any]:

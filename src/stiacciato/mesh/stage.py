@@ -6,6 +6,8 @@ the top surface may depart from the relief, vertically, at any sample.
 
 from __future__ import annotations
 
+import math
+
 import json
 import time
 from pathlib import Path
@@ -35,7 +37,8 @@ def max_error(table: dict[str, Any] | None, options: dict[str, Any] | None,
     value = (options or {}).get("max_error_mm")
     if value is None:
         value = table.get("max_error_mm", DEFAULT_MAX_ERROR_MM)
-    if not isinstance(value, (int, float)) or isinstance(value, bool) or not value > 0:
+    if (not isinstance(value, (int, float)) or isinstance(value, bool) or not value > 0
+            or not math.isfinite(value)):
         raise StiacciatoError(f"[solid] max_error_mm must be a positive number, not {value!r}",
                               file=file)
     return float(value)

@@ -15,6 +15,9 @@ from ..profiles import Profile
 from .settings import ReliefSettings
 
 
+MIN_SIDE_MM = 10.0   # smaller than a fingertip: nothing left to explore (and absurd arrays)
+
+
 @dataclass(frozen=True)
 class Size:
     mm_per_px: float
@@ -60,6 +63,12 @@ def fit(shape: tuple[int, int], settings: ReliefSettings, profile: Profile,
         ("width", width, profile.max_span_mm, "max_span_mm (what two arms encompass)"),
         ("height", height, profile.max_span_mm, "max_span_mm (what two arms encompass)"),
     ]
+    smaller = min(width, height)
+    if smaller < MIN_SIDE_MM:
+        raise StiacciatoError(
+            f"[relief] the relief would be {width:.3g} x {height:.3g} mm: a side under "
+            f"{MIN_SIDE_MM:g} mm is smaller than a fingertip; give a larger width_mm/height_mm",
+            file=file)
     for what, value, bound, where in checks:
         if value > bound * (1 + 1e-9):
             raise StiacciatoError(

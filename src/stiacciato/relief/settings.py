@@ -6,6 +6,7 @@ silently ignored typo (`dept_mm`) would build a relief the user did not ask for.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -107,6 +108,8 @@ def _sub(table: dict[str, Any], key: str, allowed: set[str], fail) -> dict[str, 
 def _num(v: Any, key: str, fail) -> float:
     if not isinstance(v, (int, float)) or isinstance(v, bool):
         raise fail(f"{key} must be a number, not {v!r}")
+    if not math.isfinite(v):
+        raise fail(f"{key} must be a finite number, not {v!r}")
     return float(v)
 
 
