@@ -20,6 +20,11 @@ class _Group(click.Group):
         except StiacciatoError as err:
             click.echo(f"stiacciato: error: {err}", err=True)
             sys.exit(2)
+        except click.UsageError as err:   # a mistyped option or value: one line too, exit 2
+            where = err.ctx.command_path if err.ctx is not None else "stiacciato"
+            text = " ".join(err.format_message().split())
+            click.echo(f"stiacciato: error: {text} (see '{where} --help')", err=True)
+            sys.exit(err.exit_code)
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})

@@ -34,10 +34,20 @@ def parse_duration(text: str) -> float:
 def info(path: str | Path, rapid_mm_min: float = DEFAULT_RAPID_MM_MIN) -> dict[str, Any]:
     """Lines, bounds (of positions the program reaches), path lengths and estimated time."""
     path = Path(path)
+    if not (isinstance(rapid_mm_min, (int, float)) and math.isfinite(rapid_mm_min)
+            and rapid_mm_min > 0):
+        raise StiacciatoError(f"the rapid rate (--rapid) must be a positive number of "
+                              f"mm/min, not {rapid_mm_min!r}")
     try:
-        text = path.read_text(encoding="utf-8", errors="replace")
+        data = path.read_bytes()
     except OSError as err:
         raise StiacciatoError(f"cannot read G-code: {err.strerror}", file=path) from None
+    if b"\0" in data:
+        raise StiacciatoError("binary data, not G-code (a text file of commands)", file=path,
+                              line=data[: data.index(b"\0")].count(b"\n") + 1)
+    text = data.decode("utf-8", errors="replace")
+    if not text.strip():
+        raise StiacciatoError("the file is empty: no G-code in it", file=path)
     return parse(text, rapid_mm_min)
 
 

@@ -67,9 +67,14 @@ def marlin_text(raw: str) -> str:
 def load(path: str | Path, protocol: str) -> Program:
     """Read a G-code file into the lines to send, refusing what no controller would accept."""
     p = Path(path)
+    if p.is_dir():
+        raise StiacciatoError("is a folder, not a G-code file", file=p)
     if not p.is_file():
         raise StiacciatoError("no such G-code file", file=p)
-    data = p.read_bytes()
+    try:
+        data = p.read_bytes()
+    except OSError as err:
+        raise StiacciatoError(f"cannot read: {err.strerror}", file=p) from None
     try:
         text = data.decode("ascii")
     except UnicodeDecodeError as err:

@@ -32,8 +32,12 @@ class Journal:
     def __init__(self, path: str | Path, flush_s: float = 0.25) -> None:
         self.path = Path(path)
         self.flush_s = flush_s
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = open(self.path, "a", encoding="utf-8")
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._fh = open(self.path, "a", encoding="utf-8")
+        except OSError as err:
+            raise StiacciatoError(f"cannot write the journal: {err.strerror} (give --journal "
+                                  f"PATH, or --no-journal)", file=self.path) from None
         self._first_ack: int | None = None
         self._last_ack: int | None = None
         self._complete: int | None = None

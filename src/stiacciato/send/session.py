@@ -54,6 +54,8 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
     if port.startswith("sim://") and parse_sim(port)[0] != protocol:
         raise StiacciatoError(f"{port.split('?')[0]} emulates {parse_sim(port)[0]}, "
                               f"but the protocol is {protocol}")
+    if baud is not None and (isinstance(baud, bool) or not isinstance(baud, int) or baud <= 0):
+        raise StiacciatoError(f"--baud must be a positive whole number, not {baud!r}")
     baud = baud or (ser.baud if ser is not None else 115200)
     rx = rx_buffer or (ser.rx_buffer if ser is not None else 128)
     dtr = dtr if dtr is not None else (ser.dtr if ser is not None else True)
@@ -62,6 +64,9 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
 
     program = gcode.load(path, protocol)
     jpath = None if journal is False else Path(journal) if journal else _journal.journal_path_for(path)
+    if jpath is not None and jpath.is_dir():
+        raise StiacciatoError("the journal path is a folder: give a file name (or --no-journal)",
+                              file=jpath)
 
     items = list(program.lines)
     floor = 0

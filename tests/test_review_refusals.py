@@ -1,0 +1,294 @@
+"""A technician's mistakes, found by running every command from a shell: each is one line
+`stiacciato: error: ...` naming the file (or option), exit 2, no traceback, nothing written."""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+
+import cv2
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from stiacciato.cli import main
+from conftest import poly, write_job
+
+FLOOR = poly("floor", [[0, 101], [599, 101], [599, 399], [0, 399]])
+BASE = """image = "painting.png"
+[segmentation]
+labelme = "regions.json"
+[perspective]
+vanishing_point = [300, 100]
+[regions.floor]
+main = true
+"""
+
+
+def run(*args) -> "object":
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def refused(result, *needles: str) -> str:
+    assert result.exit_code == 2, result.output
+    assert "Traceback" not in result.output and result.exception is None or \
+        isinstance(result.exception, SystemExit), result.output
+    err = result.stderr.strip()
+    assert "\n" not in err, err
+    assert err.startswith("stiacciato: error: "), err
+    for n in needles:
+        assert n in err, err
+    return err
+
+
+def job(tmp_path, toml: str = BASE, shapes=None, name: str = "job", **kw):
+    return write_job(tmp_path / name, toml, [FLOOR] + (shapes or []), **kw)
+
+
+def no_out(root) -> None:
+    assert not (root / "out").exists(), sorted(p.name for p in (root / "out").iterdir())
+
+
+# --- the segmentation ---------------------------------------------------------------------
+
+@pytest.mark.parametrize("point, needle", [
+    ([float("nan"), 3.0], "finite"),
+    ([1e12, 3.0], "beyond"),
+    (["10", "20"], "[x, y] numbers"),
+])
+def test_bad_polygon_points(tmp_path, point, needle):
+    shapes = [{**poly("box", [[20, 300], [60, 300], [60, 350]]), }]
+    shapes[0]["points"][0] = point
+    root = job(tmp_path, BASE + '[regions.box]\ntype = "frontal"\nheight = 0.5\n', shapes)
+    refused(run("build", root), "regions.json", "shape 1 ('box')", needle)
+    no_out(root)
+
+
+def test_an_empty_shapes_list(tmp_path):
+    root = write_job(tmp_path / "job", BASE, [])
+    refused(run("build", root), "regions.json", "no regions yet")
+    root2 = write_job(tmp_path / "job2", 'image = "painting.png"\n[segmentation]\n'
+                      'labelme = "regions.json"\n', [])
+    refused(run("check", root2), "painting.png", "no vanishing point")   # V is looked for first
+
+
+def test_a_label_map_of_floats(tmp_path):
+    root = write_job(tmp_path / "job", BASE.replace('labelme = "regions.json"',
+                                                   'labels = "regions.tif"')
+                     .replace("main = true", "main = true\nlabel = 1"))
+    lab = np.zeros((400, 600), np.float32)
+    lab[101:] = 1.0
+    cv2.imwrite(str(root / "regions.tif"), lab)
+    refused(run("build", root), "regions.tif", "8 or 16 bit", "float32")
+    no_out(root)
+
+
+def test_the_image_is_a_folder(tmp_path):
+    root = job(tmp_path)
+    (root / "painting.png").unlink()
+    (root / "painting.png").mkdir()
+    refused(run("build", root), "painting.png", "is a folder")
+
+
+# --- job.toml values read by later stages -------------------------------------------------
+
+@pytest.mark.parametrize("relief, needle", [
+    ("width_mm = 0.001", "fingertip"),
+    ("width_mm = inf", "finite"),
+    ('width_mm = "180"', "must be a number"),
+])
+def test_relief_values(tmp_path, relief, needle):
+    root = job(tmp_path, BASE + f"[relief]\n{relief}\n")
+    refused(run("build", root), "job.toml", "[relief]", needle)
+    no_out(root)
+
+
+def test_check_reads_the_stage_tables_too(tmp_path):
+    root = job(tmp_path, BASE + '[relief]\nwidth_mm = "180"\n')
+    refused(run("check", root), "job.toml", "width_mm must be a number")
+    root = job(tmp_path, BASE + "[relief]\nwidth_mm = 300\n", name="wide")
+    refused(run("check", root), "job.toml", "50.00 mm over the prusa-mk4 work area")
+    root = job(tmp_path, BASE + "[solid]\nmax_error_mm = 0\n", name="solid")
+    refused(run("check", root), "job.toml", "max_error_mm")
+
+
+@pytest.mark.parametrize("gcode, needle", [
+    ('direction = "z"', "gcode.direction must be one of x, y, both, not 'z'"),
+    ("stepover_mm = 0", "gcode.stepover_mm must be a positive number"),
+    ("allowance_mm = -1", "gcode.allowance_mm must be zero or more"),
+    ("rapid_mm_min = 0", "gcode.rapid_mm_min must be a positive number"),
+    ('finish_tool = "T9"', "no tool 'T9' in profile grbl-router"),
+])
+def test_gcode_values_name_job_toml(tmp_path, gcode, needle):
+    root = job(tmp_path, 'profile = "grbl-router"\n' + BASE + f"[gcode]\n{gcode}\n")
+    refused(run("check", root), "job.toml", needle)
+
+
+def test_gcode_option_named(tmp_path):
+    root = job(tmp_path, BASE + "[relief]\nwidth_mm = 120\n")
+    refused(run("gcode", root, "--profile", "grbl-router", "--stepover", "0", "--no-sim"),
+            "--stepover must be a positive number")
+
+
+# --- profiles -----------------------------------------------------------------------------
+
+def test_the_jobs_profile_does_not_exist(tmp_path):
+    root = job(tmp_path, 'profile = "nonexistent"\n' + BASE)
+    refused(run("check", root), "job.toml", "no profile 'nonexistent'")
+    refused(run("build", root, "--until", "relief"), "job.toml", "no profile 'nonexistent'")
+    no_out(root)
+
+
+def test_a_profile_path_to_a_folder_or_binary(tmp_path):
+    root = job(tmp_path)
+    (tmp_path / "machine.toml").mkdir()
+    refused(run("build", root, "--profile", tmp_path / "machine.toml"), "is a folder")
+    (tmp_path / "bin.toml").write_bytes(bytes(range(256)))
+    refused(run("build", root, "--profile", tmp_path / "bin.toml"), "bin.toml", "not UTF-8")
+    refused(run("send", tmp_path / "x.nc", "--port", "sim://grbl", "--profile",
+                tmp_path / "bin.toml"), "not UTF-8")
+
+
+# --- the output folder --------------------------------------------------------------------
+
+def test_out_is_a_file_or_below_one(tmp_path):
+    root = job(tmp_path)
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    refused(run("build", root, "--out", afile), "afile", "is a file")
+    refused(run("build", root, "--out", afile / "sub"), "cannot write the output folder")
+    assert afile.read_text() == "x"
+
+
+def test_out_cannot_be_written(tmp_path, monkeypatch):
+    import stiacciato.pipeline as pipeline
+
+    def denied(*a, **kw):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(pipeline.tempfile, "mkdtemp", denied)
+    root = job(tmp_path)
+    refused(run("build", root), "out", "cannot write the output folder: Permission denied")
+    no_out(root)
+
+
+def test_out_never_overwrites_an_input(tmp_path):
+    toml = BASE.replace('labelme = "regions.json"', 'labels = "labels.png"') \
+        .replace("main = true", "main = true\nlabel = 1")
+    root = write_job(tmp_path / "job", toml)
+    lab = np.zeros((400, 600), np.uint8)
+    lab[101:] = 1
+    cv2.imwrite(str(root / "labels.png"), lab)
+    before = (root / "labels.png").read_bytes()
+    refused(run("build", root, "--out", root, "--until", "heightmap"),
+            "labels.png", "overwrite the job's input")
+    assert (root / "labels.png").read_bytes() == before
+    assert not (root / "heightmap.png").exists()
+
+
+def test_outputs_are_not_private_files(tmp_path):
+    root = job(tmp_path)
+    old = os.umask(0o022)
+    try:
+        assert run("build", root, "--until", "heightmap", "--quiet").exit_code == 0
+    finally:
+        os.umask(old)
+    mode = stat.S_IMODE((root / "out" / "heightmap.png").stat().st_mode)
+    assert mode & 0o044, oct(mode)      # readable by the group and others, like any file
+
+
+# --- usage mistakes are one line too -------------------------------------------------------
+
+def test_usage_errors_are_one_line(tmp_path):
+    nc = tmp_path / "x.nc"
+    nc.write_text("G0 X1\n")
+    refused(run("send", nc, "--port", "sim://grbl", "--baud", "abc"), "--baud", "send --help")
+    refused(run("batch", tmp_path, "-j", "0"), "--jobs")
+    refused(run("frobnicate"), "No such command")
+
+
+# --- send, gcode-info, vp, init, batch -----------------------------------------------------
+
+def test_send_refusals(tmp_path):
+    nc = tmp_path / "x.nc"
+    nc.write_text("G21\nG0 X1\n")
+    refused(run("send", nc, "--port", "sim://grbl", "--baud", "0", "-q"), "--baud", "positive")
+    refused(run("send", nc, "--port", "sim://grbl", "--baud", "-5", "-q"), "--baud", "positive")
+    refused(run("send", tmp_path, "--port", "sim://grbl", "-q"), "is a folder")
+    refused(run("send", nc, "--port", "sim://grbl", "--journal", tmp_path, "-q"),
+            "journal path is a folder")
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    refused(run("send", nc, "--port", "sim://grbl", "--journal", afile / "j", "-q"),
+            "cannot write the journal")
+
+
+def test_gcode_info_refusals(tmp_path):
+    empty = tmp_path / "empty.gcode"
+    empty.write_bytes(b"")
+    refused(run("gcode-info", empty), "empty.gcode", "empty")
+    binary = tmp_path / "bin.gcode"
+    binary.write_bytes(b"G0 X1\n\x00\x01\x02\xff")
+    refused(run("gcode-info", binary), "bin.gcode:2", "binary")
+    ok = tmp_path / "ok.gcode"
+    ok.write_text("G1 X10 F100\n")
+    refused(run("gcode-info", ok, "--rapid", "0"), "--rapid")
+
+
+def test_vp_refusals(tmp_path):
+    flat = tmp_path / "flat.png"
+    cv2.imwrite(str(flat), np.full((60, 80, 3), 128, np.uint8))
+    refused(run("vp", flat), "flat.png", "no vanishing point")
+    refused(run("vp", tmp_path), "is a folder")
+    picture = tmp_path / "lines.png"
+    img = np.zeros((200, 300, 3), np.uint8)
+    for k in range(-6, 7):
+        cv2.line(img, (150, 60), (150 + 40 * k, 199), (255, 255, 255), 2)
+    cv2.imwrite(str(picture), img)
+    out = tmp_path / "sub"
+    out.mkdir()
+    for target, needle in ((out, "is a folder"), (tmp_path / "vp.xyz", "'.xyz' image")):
+        r = run("vp", picture, "--out", target)
+        if r.exit_code == 2 and "no vanishing point" in r.stderr:
+            pytest.skip("the synthetic picture gave no V")
+        refused(r, needle)
+    assert list(out.iterdir()) == [] and not list(tmp_path.glob(".*tmp*"))
+
+
+def test_init_below_a_file(tmp_path):
+    picture = tmp_path / "p.png"
+    cv2.imwrite(str(picture), np.zeros((20, 30, 3), np.uint8))
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    refused(run("init", picture, afile / "job", "--no-detect"), "cannot make the job folder")
+
+
+def test_batch_json_is_a_folder(tmp_path):
+    root = job(tmp_path)
+    refused(run("batch", root, "--json", tmp_path, "--quiet"), "--json must name a file")
+    no_out(root)            # said before building anything
+
+
+def test_job_toml_types_a_technician_gets_wrong(tmp_path):
+    shapes = [poly("box", [[20, 300], [60, 350]], "rectangle")]
+    cases = [
+        ("[regions.floor]\nmain = true\n", "[regions.floor]\nmain = [true]\n", "'main'"),
+        ("[regions.floor]\nmain = true\n",
+         '[regions.floor]\nmain = true\n[regions.box]\ntype = "frontal"\non = "floor"\n'
+         "contact = [1]\n", "'contact' must be a point"),
+        ("[regions.floor]\nmain = true\n",
+         '[regions.floor]\nmain = true\n[regions.box]\ntype = "frontal"\nheight = "0.3"\n',
+         "height must be a grey"),
+        ("[regions.floor]\nmain = true\n",
+         '[regions]\nbox = "x"\n[regions.floor]\nmain = true\n', "must be a table"),
+    ]
+    for i, (old, new, needle) in enumerate(cases):
+        root = job(tmp_path, BASE.replace(old, new), shapes, name=f"j{i}")
+        refused(run("build", root), "job.toml", needle)
+        no_out(root)
+    uni = job(tmp_path, BASE + '[regions."uccello—🐦"]\ntype = "frontal"\nheight = 0.3\n',
+              [poly("uccello—🐦", [[20, 300], [60, 350]], "rectangle")], name="uni")
+    assert run("build", uni, "--until", "heightmap", "--quiet").exit_code == 0
+    rep = json.loads((uni / "out" / "report.json").read_text(encoding="utf-8"))
+    assert "uccello—🐦" in rep["regions"]
