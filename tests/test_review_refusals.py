@@ -65,6 +65,13 @@ def test_bad_polygon_points(tmp_path, point, needle):
     no_out(root)
 
 
+def test_a_region_outside_the_picture(tmp_path):
+    shapes = [poly("box", [[700, 300], [760, 350]], "rectangle")]
+    root = job(tmp_path, BASE + '[regions.box]\ntype = "frontal"\nheight = 0.5\n', shapes)
+    refused(run("build", root), "job.toml region 'box'", "outside the picture")
+    no_out(root)
+
+
 def test_an_empty_shapes_list(tmp_path):
     root = write_job(tmp_path / "job", BASE, [])
     refused(run("build", root), "regions.json", "no regions yet")

@@ -44,8 +44,8 @@ def solve(job: Job, vp: Point) -> tuple[tuple[Plane, ...], list[planes.PlaneFunc
     def stats_of(label: str) -> stats_mod.RegionStats:
         s = st[index[label] - 1]
         if s is None:
-            raise StiacciatoError("has no visible pixel (later shapes cover it entirely)",
-                                  region=label)
+            raise StiacciatoError("has no visible pixel (later shapes cover it entirely, or it "
+                                  "lies outside the picture)", region=label)
         return s
 
     def owner_at(label: str, point: Point) -> str:
