@@ -231,6 +231,19 @@ def test_send_refusals(tmp_path):
             "cannot write the journal")
 
 
+@pytest.mark.parametrize("option, value, needle", [
+    ("--window", "0", "--window must be 1 or more"),
+    ("--rx-buffer", "0", "--rx-buffer must be a positive"),
+    ("--safe-z", "-5", "--safe-z must be a positive height"),
+    ("--safe-z", "nan", "--safe-z must be a positive height"),
+])
+def test_send_tuning_options(tmp_path, option, value, needle):
+    nc = tmp_path / "x.nc"
+    nc.write_text("G21\nG0 X1\n")
+    refused(run("send", nc, "--port", "sim://grbl", option, value, "-q"), needle)
+    assert not (tmp_path / "x.nc.journal").exists()
+
+
 def test_gcode_info_refusals(tmp_path):
     empty = tmp_path / "empty.gcode"
     empty.write_bytes(b"")

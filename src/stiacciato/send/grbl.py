@@ -331,8 +331,10 @@ class GrblStreamer:
         self.acked = self.sent = 0
         for ln in items:
             if len(ln.text) + 1 > min(LINE_BUFFER, self.rx_buffer):
-                raise _Stop(f"line is {len(ln.text)} characters; GRBL takes at most "
-                            f"{LINE_BUFFER - 1}", ln.number, reset=False)
+                why = "GRBL takes" if self.rx_buffer >= LINE_BUFFER else \
+                    f"a {self.rx_buffer}-byte receive buffer takes"
+                raise _Stop(f"line is {len(ln.text)} characters; {why} at most "
+                            f"{min(LINE_BUFFER, self.rx_buffer) - 1}", ln.number, reset=False)
         longest = max((len(ln.text) + 1 for ln in items), default=1)
         reserve = longest if self.reserve is None else self.reserve
         limit = max(self.rx_buffer - reserve, min(longest, self.rx_buffer))

@@ -7,6 +7,8 @@ the journal saying where).
 
 from __future__ import annotations
 
+import math
+
 import signal
 import threading
 from pathlib import Path
@@ -57,6 +59,15 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
     if baud is not None and (isinstance(baud, bool) or not isinstance(baud, int) or baud <= 0):
         raise StiacciatoError(f"--baud must be a positive whole number, not {baud!r}")
     baud = baud or (ser.baud if ser is not None else 115200)
+    if rx_buffer is not None and (isinstance(rx_buffer, bool) or not isinstance(rx_buffer, int)
+                                  or rx_buffer <= 0):
+        raise StiacciatoError(f"--rx-buffer must be a positive number of bytes, not {rx_buffer!r}")
+    if isinstance(window, bool) or not isinstance(window, int) or window < 1:
+        raise StiacciatoError(f"--window must be 1 or more lines in flight, not {window!r}")
+    if safe_z_mm is not None and not (isinstance(safe_z_mm, (int, float))
+                                      and math.isfinite(safe_z_mm) and safe_z_mm > 0):
+        raise StiacciatoError(f"--safe-z must be a positive height above Z0 in mm, "
+                              f"not {safe_z_mm!r}")
     rx = rx_buffer or (ser.rx_buffer if ser is not None else 128)
     dtr = dtr if dtr is not None else (ser.dtr if ser is not None else True)
     if safe_z_mm is None:
