@@ -312,3 +312,13 @@ def test_job_toml_types_a_technician_gets_wrong(tmp_path):
     assert run("build", uni, "--until", "heightmap", "--quiet").exit_code == 0
     rep = json.loads((uni / "out" / "report.json").read_text(encoding="utf-8"))
     assert "uccello—🐦" in rep["regions"]
+
+
+def test_a_byte_order_mark_is_not_a_mistake(tmp_path):
+    """Windows editors (Notepad) save UTF-8 with a BOM: the job must read the same."""
+    root = job(tmp_path)
+    for name in ("job.toml", "regions.json"):
+        p = root / name
+        p.write_bytes(b"\xef\xbb\xbf" + p.read_bytes())
+    r = run("build", root, "--until", "heightmap", "--quiet")
+    assert r.exit_code == 0, r.output

@@ -119,7 +119,7 @@ def resolve(name_or_path: str | Path, base: Path | None = None) -> Path:
 def load(name_or_path: str | Path, base: Path | None = None) -> Profile:
     path = resolve(name_or_path, base)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        data = tomllib.loads(path.read_text(encoding="utf-8-sig"))
     except UnicodeDecodeError:
         raise StiacciatoError("not UTF-8 text (a profile is a TOML file)", file=path) from None
     except OSError as err:

@@ -24,7 +24,7 @@ def read(path: Path) -> JobConfig:
     if not path.is_file():
         raise StiacciatoError("job.toml not found (a job is a folder holding a job.toml)", file=path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        data = tomllib.loads(path.read_text(encoding="utf-8-sig"))
     except UnicodeDecodeError:
         raise StiacciatoError("not UTF-8 text", file=path) from None
     except tomllib.TOMLDecodeError as err:

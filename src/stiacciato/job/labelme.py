@@ -39,7 +39,7 @@ def read(path: Path) -> Annotation:
     if not path.is_file():
         raise StiacciatoError("segmentation file not found", file=path)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        data = json.loads(path.read_text(encoding="utf-8-sig"))
     except UnicodeDecodeError:
         raise StiacciatoError("not UTF-8 text", file=path) from None
     except json.JSONDecodeError as err:
