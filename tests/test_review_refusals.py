@@ -322,3 +322,11 @@ def test_a_byte_order_mark_is_not_a_mistake(tmp_path):
         p.write_bytes(b"\xef\xbb\xbf" + p.read_bytes())
     r = run("build", root, "--until", "heightmap", "--quiet")
     assert r.exit_code == 0, r.output
+
+
+def test_livewire_refusals_name_the_labelme_file(tmp_path):
+    box = poly("box", [[20, 300], [60, 350]], "rectangle")
+    box["flags"] = {"livewire": True}
+    root = job(tmp_path, BASE + '[regions.box]\ntype = "frontal"\nheight = 0.5\n', [box])
+    refused(run("build", root), "regions.json region 'box'", "livewire applies to polygons")
+    no_out(root)

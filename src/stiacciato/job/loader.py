@@ -48,7 +48,12 @@ def load(job_dir: str | Path) -> Job:
         if any(s.flags.get("livewire") for s in shapes):
             from . import livewire  # issue 7: seeds -> contours snapped to the painting's edges
 
-            shapes, annotations["livewire"] = livewire.snap_shapes(image, shapes)
+            try:
+                shapes, annotations["livewire"] = livewire.snap_shapes(image, shapes)
+            except StiacciatoError as err:   # the seeds are in the LabelMe file: name it
+                if err.file is not None:
+                    raise
+                raise StiacciatoError(err.message, file=cfg.labelme, region=err.region) from None
         labels, names = labelme.rasterise(shapes, (width, height))
         lines.extend(ann.lines)
         annotations["shapes"] = shapes
