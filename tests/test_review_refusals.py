@@ -330,3 +330,9 @@ def test_livewire_refusals_name_the_labelme_file(tmp_path):
     root = job(tmp_path, BASE + '[regions.box]\ntype = "frontal"\nheight = 0.5\n', [box])
     refused(run("build", root), "regions.json region 'box'", "livewire applies to polygons")
     no_out(root)
+
+
+def test_a_mistyped_huge_size_reads_short(tmp_path):
+    root = job(tmp_path, BASE + "[relief]\nwidth_mm = 1e308\n")
+    err = refused(run("check", root), "job.toml", "1e+308 mm is 1e+308 mm over")
+    assert len(err) < 300, err

@@ -72,7 +72,7 @@ def fit(shape: tuple[int, int], settings: ReliefSettings, profile: Profile,
     for what, value, bound, where in checks:
         if value > bound * (1 + 1e-9):
             raise StiacciatoError(
-                f"[relief] the relief's {what} {value:.2f} mm is {value - bound:.2f} mm over "
+                f"[relief] the relief's {what} {_mm(value)} mm is {_mm(value - bound)} mm over "
                 f"{where} ({bound:g} mm); give a smaller width_mm/height_mm", file=file)
 
     depth, base = settings.depth_mm, settings.base_mm
@@ -87,7 +87,12 @@ def fit(shape: tuple[int, int], settings: ReliefSettings, profile: Profile,
         z_where = f"the {name} stock thickness ({z_limit:g} mm)"
     if base + depth > z_limit * (1 + 1e-9):
         raise StiacciatoError(
-            f"[relief] base_mm + depth_mm = {base + depth:g} mm is {base + depth - z_limit:.2f} mm "
+            f"[relief] base_mm + depth_mm = {base + depth:g} mm is {_mm(base + depth - z_limit)} mm "
             f"over {z_where}", file=file)
     return Size(mm_per_px=mm_per_px, width_mm=width, height_mm=height, depth_mm=depth,
                 base_mm=base, limit=limit)
+
+
+def _mm(v: float) -> str:
+    """Millimetres to 0.01 mm, or in short exponent form past 1e7 (a mistyped size: 1e308)."""
+    return f"{v:.2f}" if abs(v) < 1e7 else f"{v:.3g}"
