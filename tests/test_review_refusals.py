@@ -336,3 +336,8 @@ def test_a_mistyped_huge_size_reads_short(tmp_path):
     root = job(tmp_path, BASE + "[relief]\nwidth_mm = 1e308\n")
     err = refused(run("check", root), "job.toml", "1e+308 mm is 1e+308 mm over")
     assert len(err) < 300, err
+
+
+def test_usage_errors_before_the_command_are_one_line_too():
+    refused(run("--bogus"), "No such option '--bogus'")
+    refused(run("build", "x", "--until"), "'--until' requires an argument", "build --help")

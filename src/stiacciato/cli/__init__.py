@@ -13,18 +13,35 @@ from .. import __version__
 from ..errors import StiacciatoError
 
 
+def _usage_error(err: click.UsageError, fallback: str = "stiacciato") -> None:
+    """A mistyped option or value: one line too, exit 2."""
+    where = err.ctx.command_path if err.ctx is not None else fallback
+    text = " ".join(err.format_message().split())
+    click.echo(f"stiacciato: error: {text} (see '{where} --help')", err=True)
+    sys.exit(err.exit_code)
+
+
 class _Group(click.Group):
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        try:
+            return super().parse_args(ctx, args)
+        except click.exceptions.NoArgsIsHelpError:
+            raise                         # `stiacciato` alone prints the help
+        except click.UsageError as err:   # `stiacciato --bogus`
+            _usage_error(err)
+            raise
+
     def invoke(self, ctx: click.Context):  # type: ignore[override]
         try:
             return super().invoke(ctx)
         except StiacciatoError as err:
             click.echo(f"stiacciato: error: {err}", err=True)
             sys.exit(2)
-        except click.UsageError as err:   # a mistyped option or value: one line too, exit 2
-            where = err.ctx.command_path if err.ctx is not None else "stiacciato"
-            text = " ".join(err.format_message().split())
-            click.echo(f"stiacciato: error: {text} (see '{where} --help')", err=True)
-            sys.exit(err.exit_code)
+        except click.exceptions.NoArgsIsHelpError:
+            raise
+        except click.UsageError as err:
+            sub = ctx.invoked_subcommand
+            _usage_error(err, f"{ctx.command_path} {sub}" if sub else ctx.command_path)
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
