@@ -53,7 +53,9 @@ def test_synthetic_relief_mills_within_tolerance(tmp_path, direction):
     files = gcode.write(tp, tmp_path, "dome")
     text = files[0].read_text()
     assert_grbl(text)
-    assert text.count("\nM0\n") == len(tp.passes) - 1          # a pause before each new tool
+    changes = sum(a.tool != b.tool for a, b in zip(tp.passes, tp.passes[1:]))
+    assert text.count("\nM0\n") == changes                      # a pause before each new tool
+    assert changes == 1                                        # the flat roughs, the ball finishes
     sim = simulate.simulate(rel, tp, c.tolerance_mm)
     rep = sim.report
     assert rep["max_gouge_mm"] <= c.tolerance_mm
@@ -68,8 +70,9 @@ def test_synthetic_relief_mills_within_tolerance(tmp_path, direction):
 
 
 def test_split_tools_writes_one_file_per_tool(tmp_path):
-    tp = toolpath.plan(dome_and_box(), cnc())
+    tp = toolpath.plan(dome_and_box(), cnc(), toolpath.Settings(direction="both"))
     files = gcode.write(tp, tmp_path, "dome", split_tools=True)
+    # finishing along X and then Y is one tool, so one file
     assert [f.name for f in files] == ["relief-1-rough.gcode", "relief-2-finish.gcode"]
     for f in files:
         assert_grbl(f.read_text())

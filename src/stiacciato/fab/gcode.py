@@ -195,14 +195,17 @@ def program_lines(tp: Toolpath, passes: Iterable[Pass], title: str, rpm_dwell_s:
     ]
     for k, p in enumerate(passes):
         lines.append(_comment(f"{p.role} with {tool_label(p)} along {p.direction.upper()}"))
-        if k > 0:
-            lines += ["M5", f"G0 Z{fmt(safe)}", "G0 X0 Y0",
-                      _comment(f"MSG,Change to {tool_label(p)}; set Z0 on stock top; resume"),
-                      "M0"]
+        if k > 0 and p.tool == passes[k - 1].tool:
+            lines.append(f"G0 Z{fmt(safe)}")   # the same tool, another direction: no pause
         else:
-            lines.append(_comment(f"MSG,Load {tool_label(p)}; Z0 on the stock top"))
-        lines.append(f"M3 S{fmt(p.tool.spindle_rpm)}")
-        lines.append(f"G4 P{fmt(rpm_dwell_s)}")
+            if k > 0:
+                lines += ["M5", f"G0 Z{fmt(safe)}", "G0 X0 Y0",
+                          _comment(f"MSG,Change to {tool_label(p)}; set Z0 on stock top; resume"),
+                          "M0"]
+            else:
+                lines.append(_comment(f"MSG,Load {tool_label(p)}; Z0 on the stock top"))
+            lines.append(f"M3 S{fmt(p.tool.spindle_rpm)}")
+            lines.append(f"G4 P{fmt(rpm_dwell_s)}")
         lines += pass_lines(p, safe, clear)
     lines += ["M5", f"G0 Z{fmt(safe)}", "G0 X0 Y0", "M30"]
     return lines
@@ -241,8 +244,18 @@ def _num(value: str) -> str:
 
 
 def write(tp: Toolpath, out_dir: Path, title: str, split_tools: bool = False) -> list[Path]:
-    """Write relief.gcode (M0 between tools) or one relief-N-ROLE.gcode per tool."""
-    groups = [[p] for p in tp.passes] if split_tools else [list(tp.passes)]
+    """Write relief.gcode (M0 between tools) or one relief-N-ROLE.gcode per tool.
+
+    Consecutive passes with one tool (finishing along X then Y) stay together: a pause there
+    would ask the operator to change a tool that does not change, and to zero it again.
+    """
+    by_tool: list[list[Pass]] = []
+    for p in tp.passes:
+        if by_tool and by_tool[-1][-1].tool == p.tool:
+            by_tool[-1].append(p)
+        else:
+            by_tool.append([p])
+    groups = by_tool if split_tools else [list(tp.passes)]
     paths = []
     for k, group in enumerate(groups, 1):
         name = "relief.gcode" if not split_tools else f"relief-{k}-{group[0].role}.gcode"
