@@ -341,3 +341,17 @@ def test_a_mistyped_huge_size_reads_short(tmp_path):
 def test_usage_errors_before_the_command_are_one_line_too():
     refused(run("--bogus"), "No such option '--bogus'")
     refused(run("build", "x", "--until"), "'--until' requires an argument", "build --help")
+
+
+def test_printer_gcode_is_refused_before_a_grbl_port_opens(tmp_path):
+    from click.testing import CliRunner
+    from stiacciato.cli import main
+
+    f = tmp_path / "print.gcode"
+    f.write_text("G21\nG90\nM104 S200\nG1 X1 E0.5\n")
+    r = CliRunner().invoke(main, ["send", str(f), "--port", "/dev/does-not-exist",
+                                  "--protocol", "grbl", "-q"])
+    assert r.exit_code == 2
+    assert r.stderr.strip().splitlines() == [
+        f"stiacciato: error: {f}:3: 'M104S200' is 3D-printer G-code, which GRBL cannot run: "
+        "send it to the printer (--protocol marlin)"]

@@ -72,7 +72,7 @@ def test_dollar_settings_go_send_and_wait(tmp_path):
 
 def test_error_stops_resets_and_names_the_line(tmp_path):
     lines = cnc_lines(400)
-    lines[156] = "G1 X1 E5"                                # E: not a GRBL word -> error:20
+    lines[156] = "G1 X1 Q5"                                # Q: not a GRBL word -> error:20
     path = write(tmp_path, lines)
     emu = grbl(speed=50.0)
     res, stop = run(emu, path, "grbl")
@@ -80,7 +80,7 @@ def test_error_stops_resets_and_names_the_line(tmp_path):
     assert "error:20" in str(stop) and ERRORS[20] in str(stop)
     assert str(stop).startswith(f"{path}:157: ")
     wire = bytes(emu.received)
-    assert wire.endswith(b"\x18") or b"\x18" in wire[wire.index(b"G1X1E5"):]
+    assert wire.endswith(b"\x18") or b"\x18" in wire[wire.index(b"G1X1Q5"):]
     assert len(emu.executed) < 156                         # nothing after the bad line ran
     st = jr.read(path.with_name("job.nc.journal"))
     assert st.stop_line == 157 and not st.finished

@@ -18,6 +18,8 @@ _WORD = re.compile(r"([A-Za-z])\s*([-+]?(?:\d+\.?\d*|\.\d+))")
 MOTION_G = {0.0, 1.0, 2.0, 3.0}
 # Commands whose completion may legitimately take minutes (homing, probing, heating, waiting).
 LONG_COMMANDS = ("G28", "G29", "M109", "M190", "M400", "M600", "G4", "M303")
+# words that only a 3D printer runs: an extruder axis, heaters, fans, extrusion modes, steppers off
+PRINTER_WORDS = re.compile(r"(?<![A-Z])(E-?[0-9.]|M10[4-9](?![0-9])|M1[49]0(?![0-9])|M8[2-4](?![0-9]))", re.I)
 
 
 @dataclass(frozen=True)
@@ -88,6 +90,9 @@ def load(path: str | Path, protocol: str) -> Program:
         t = norm(raw)
         if not t:
             continue
+        if protocol == "grbl" and PRINTER_WORDS.search(t):
+            raise StiacciatoError(f"'{t[:30]}' is 3D-printer G-code, which GRBL cannot run: send "
+                                  "it to the printer (--protocol marlin)", file=p, line=i)
         if protocol == "marlin" and "*" in t:
             raise StiacciatoError("a '*' in a line clashes with Marlin's checksum marker",
                                   file=p, line=i)
