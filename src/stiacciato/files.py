@@ -103,6 +103,21 @@ def write_png16(path: str | Path, g: np.ndarray) -> None:
     write_image(path, u16)
 
 
+def read_text(path: str | Path, *, missing: str = "file not found", kind: str = "") -> str:
+    """A user's text file (job.toml, LabelMe JSON, a profile), BOM or not, or a one-line error."""
+    path = Path(path)
+    if path.is_dir():
+        raise StiacciatoError("is a folder, not a file", file=path)
+    if not path.is_file():
+        raise StiacciatoError(missing, file=path)
+    try:
+        return path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError:
+        raise StiacciatoError(f"not UTF-8 text{f' ({kind})' if kind else ''}", file=path) from None
+    except OSError as err:
+        raise StiacciatoError(f"cannot read: {err.strerror}", file=path) from None
+
+
 def read_image(path: str | Path, *, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
     """Read an image at its own bit depth; a missing or unreadable file is a user error."""
     path = Path(path)

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import StiacciatoError
+from .files import read_text
 
 PROFILES_DIR = Path(__file__).resolve().parents[2] / "profiles"
 DEFAULT_PROFILE = "prusa-mk4"
@@ -118,12 +119,9 @@ def resolve(name_or_path: str | Path, base: Path | None = None) -> Path:
 
 def load(name_or_path: str | Path, base: Path | None = None) -> Profile:
     path = resolve(name_or_path, base)
+    text = read_text(path, kind="a profile is a TOML file")
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8-sig"))
-    except UnicodeDecodeError:
-        raise StiacciatoError("not UTF-8 text (a profile is a TOML file)", file=path) from None
-    except OSError as err:
-        raise StiacciatoError(f"cannot read: {err.strerror}", file=path) from None
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise StiacciatoError(f"malformed TOML: {err}", file=path) from None
     return parse(data, path)

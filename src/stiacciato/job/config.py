@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import StiacciatoError
+from ..files import read_text
 from .model import PLANE_TYPES, JobConfig, Point, RegionSpec, Segment
 
 TOP_KEYS = {"title", "artist", "image", "profile", "segmentation", "perspective", "regions"}
@@ -21,12 +22,9 @@ _HEX = re.compile(r"^#([0-9a-fA-F]{6})$")
 
 def read(path: Path) -> JobConfig:
     """Parse a job.toml. Paths in it are relative to its folder."""
-    if not path.is_file():
-        raise StiacciatoError("job.toml not found (a job is a folder holding a job.toml)", file=path)
+    text = read_text(path, missing="job.toml not found (a job is a folder holding a job.toml)")
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8-sig"))
-    except UnicodeDecodeError:
-        raise StiacciatoError("not UTF-8 text", file=path) from None
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise StiacciatoError(f"malformed TOML: {err}", file=path, line=_toml_line(err)) from None
     return parse(data, path)

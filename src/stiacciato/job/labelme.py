@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 
 from ..errors import StiacciatoError
+from ..files import read_text
 from .model import Segment
 
 VANISHING_LABEL = "vanishing"
@@ -36,12 +37,9 @@ class Annotation:
 
 
 def read(path: Path) -> Annotation:
-    if not path.is_file():
-        raise StiacciatoError("segmentation file not found", file=path)
+    text = read_text(path, missing="segmentation file not found")
     try:
-        data = json.loads(path.read_text(encoding="utf-8-sig"))
-    except UnicodeDecodeError:
-        raise StiacciatoError("not UTF-8 text", file=path) from None
+        data = json.loads(text)
     except json.JSONDecodeError as err:
         raise StiacciatoError(f"malformed JSON: {err.msg} (column {err.colno})",
                               file=path, line=err.lineno) from None
