@@ -52,3 +52,14 @@ def test_send_refuses_an_export_only_profile(tmp_path):
     root = write_job(tmp_path / "job", TOML, SHAPES)
     r = run("build", root, "--profile", "polyjet", "--send", "--port", "sim://grbl", "--quiet")
     assert r.exit_code == 2 and "no G-code" in r.stderr
+
+
+def test_size_options_must_be_positive_finite_numbers(tmp_path):
+    root = write_job(tmp_path / "job", TOML, SHAPES)
+    for opt, value in (("--width-mm", "nan"), ("--depth-mm", "-1"), ("--max-error-mm", "0"),
+                       ("--base-mm", "inf")):
+        r = run("build", root, opt, value)
+        assert r.exit_code == 2, (opt, r.output)
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and opt in lines[0] and "positive" in lines[0]
+    assert not (root / "out").exists()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import click
@@ -11,21 +12,28 @@ from ..errors import StiacciatoError
 from .progress import reporter
 
 
+def _positive(ctx: click.Context, param: click.Parameter, value: float | None) -> float | None:
+    """A size on the command line: a finite number above zero (NaN passes click's ranges)."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise click.BadParameter(f"must be a positive number of mm, not {value}")
+    return value
+
+
 @click.command("build")
 @click.argument("job", type=click.Path(path_type=Path))
 @click.option("--out", type=click.Path(path_type=Path), help="Output folder (default JOB/out).")
 @click.option("--until", type=str, default=None,
               help="Last stage to run: heightmap, relief, solid (default) or gcode.")
 @click.option("--profile", type=str, default=None, help="Machine profile name or path.")
-@click.option("--width-mm", type=float, default=None, help="Relief width (overrides [relief]).")
-@click.option("--height-mm", type=float, default=None, help="Relief height (overrides [relief]).")
-@click.option("--depth-mm", type=float, default=None, help="Relief depth above the base.")
-@click.option("--base-mm", type=float, default=None, help="Base (back plate) thickness.")
+@click.option("--width-mm", type=float, default=None, callback=_positive, help="Relief width (overrides [relief]).")
+@click.option("--height-mm", type=float, default=None, callback=_positive, help="Relief height (overrides [relief]).")
+@click.option("--depth-mm", type=float, default=None, callback=_positive, help="Relief depth above the base.")
+@click.option("--base-mm", type=float, default=None, callback=_positive, help="Base (back plate) thickness.")
 @click.option("--operator", type=click.Choice(["linear", "stiacciato", "gradient"]), default=None,
               help="Depth compression (default: [relief] operator, else stiacciato).")
 @click.option("--lift/--no-lift", default=None,
               help="Lift regions to meet the tactile minimum, or fail naming each pair.")
-@click.option("--max-error-mm", type=float, default=None, help="Mesh error bound (default 0.05).")
+@click.option("--max-error-mm", type=float, default=None, callback=_positive, help="Mesh error bound (default 0.05).")
 @click.option("--send", "send", is_flag=True, help="Build through the G-code and stream it.")
 @click.option("--port", type=str, default=None,
               help="With --send: the machine's port (/dev/ttyUSB0, socket://…, sim://grbl).")
