@@ -103,32 +103,32 @@ def write_png16(path: str | Path, g: np.ndarray) -> None:
     write_image(path, u16)
 
 
-def read_text(path: str | Path, *, missing: str = "file not found", kind: str = "") -> str:
-    """A user's text file (job.toml, LabelMe JSON, a profile), BOM or not, or a one-line error."""
+def read_bytes(path: str | Path, *, what: str = "a file", missing: str = "file not found") -> bytes:
+    """A user's input file, or the one-line error every reader gives: a folder, missing, unreadable."""
     path = Path(path)
     if path.is_dir():
-        raise StiacciatoError("is a folder, not a file", file=path)
+        raise StiacciatoError(f"is a folder, not {what}", file=path)
     if not path.is_file():
         raise StiacciatoError(missing, file=path)
     try:
-        return path.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError:
-        raise StiacciatoError(f"not UTF-8 text{f' ({kind})' if kind else ''}", file=path) from None
+        return path.read_bytes()
     except OSError as err:
         raise StiacciatoError(f"cannot read: {err.strerror}", file=path) from None
+
+
+def read_text(path: str | Path, *, missing: str = "file not found", kind: str = "") -> str:
+    """A user's text file (job.toml, LabelMe JSON, a profile), BOM or not, or a one-line error."""
+    data = read_bytes(path, missing=missing)
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        raise StiacciatoError(f"not UTF-8 text{f' ({kind})' if kind else ''}", file=path) from None
 
 
 def read_image(path: str | Path, *, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
     """Read an image at its own bit depth; a missing or unreadable file is a user error."""
     path = Path(path)
-    if path.is_dir():
-        raise StiacciatoError("is a folder, not an image", file=path)
-    if not path.is_file():
-        raise StiacciatoError("file not found", file=path)
-    try:
-        data = np.fromfile(path, dtype=np.uint8)
-    except OSError as err:
-        raise StiacciatoError(f"cannot read: {err.strerror}", file=path) from None
+    data = np.frombuffer(read_bytes(path, what="an image"), dtype=np.uint8)
     image = cv2.imdecode(data, flags) if data.size else None
     if image is None:
         raise StiacciatoError("not an image OpenCV can read (corrupt or unknown format)", file=path)

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import StiacciatoError
+from ..files import read_bytes
 
 DEFAULT_RAPID_MM_MIN = 3000.0
 _WORD = re.compile(r"([A-Za-z])\s*([-+]?(?:\d+\.?\d*|\.\d+))")
@@ -38,10 +39,7 @@ def info(path: str | Path, rapid_mm_min: float = DEFAULT_RAPID_MM_MIN) -> dict[s
             and rapid_mm_min > 0):
         raise StiacciatoError(f"the rapid rate (--rapid) must be a positive number of "
                               f"mm/min, not {rapid_mm_min!r}")
-    try:
-        data = path.read_bytes()
-    except OSError as err:
-        raise StiacciatoError(f"cannot read G-code: {err.strerror}", file=path) from None
+    data = read_bytes(path, what="a G-code file", missing="no such G-code file")
     if b"\0" in data:
         raise StiacciatoError("binary data, not G-code (a text file of commands)", file=path,
                               line=data[: data.index(b"\0")].count(b"\n") + 1)

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import StiacciatoError
+from ..files import read_bytes
 
 _PAREN = re.compile(r"\([^)]*\)")
 _WORD = re.compile(r"([A-Za-z])\s*([-+]?(?:\d+\.?\d*|\.\d+))")
@@ -69,14 +70,7 @@ def marlin_text(raw: str) -> str:
 def load(path: str | Path, protocol: str) -> Program:
     """Read a G-code file into the lines to send, refusing what no controller would accept."""
     p = Path(path)
-    if p.is_dir():
-        raise StiacciatoError("is a folder, not a G-code file", file=p)
-    if not p.is_file():
-        raise StiacciatoError("no such G-code file", file=p)
-    try:
-        data = p.read_bytes()
-    except OSError as err:
-        raise StiacciatoError(f"cannot read: {err.strerror}", file=p) from None
+    data = read_bytes(p, what="a G-code file", missing="no such G-code file")
     try:
         text = data.decode("ascii")
     except UnicodeDecodeError as err:
