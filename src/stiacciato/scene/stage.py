@@ -9,7 +9,7 @@ import numpy as np
 from ..errors import StiacciatoError
 from ..files import read_image, write_image, write_npy, write_png16
 from ..job.model import Job, Point
-from . import heightmap, overview, vanishing
+from . import autovp, heightmap, overview, vanishing
 from ..fingerprint import file_digest
 from .model import Heightmap, Plane
 
@@ -32,20 +32,14 @@ def resolve_vanishing_point(job: Job) -> tuple[Point, dict[str, Any], np.ndarray
         section["line_residuals_px"] = [round(float(r), 3)
                                         for r in vanishing.residuals(job.lines, given)]
     try:
-        from . import autovp
-    except ImportError:
-        autovp = None  # type: ignore[assignment]
-    if autovp is not None and hasattr(autovp, "for_job"):
-        try:
-            detected, extra, picture = autovp.for_job(job.image, job.lines, given,
-                                                      cfg.auto_vanishing)
-        except StiacciatoError as err:   # the detector's refusal: say whose picture it was
-            if err.file is not None:
-                raise
-            raise StiacciatoError(err.message, file=cfg.image) from None
-        section.update(extra)
-        if detected is not None:  # for_job returns a V only where it is the one to use
-            given = detected
+        detected, extra, picture = autovp.for_job(job.image, job.lines, given, cfg.auto_vanishing)
+    except StiacciatoError as err:   # the detector's refusal: say whose picture it was
+        if err.file is not None:
+            raise
+        raise StiacciatoError(err.message, file=cfg.image) from None
+    section.update(extra)
+    if detected is not None:  # for_job returns a V only where it is the one to use
+        given = detected
     if given is None:
         raise StiacciatoError("no vanishing point: give [perspective] lines (two or more), "
                               "vanishing_point = [x, y], or auto = true", file=cfg.path)
