@@ -75,3 +75,46 @@ def test_loading_refuses_bad_files(tmp_path):
     p.write_text("G1 X1*5\n")
     with pytest.raises(StiacciatoError, match="checksum marker"):
         gcode.load(p, "marlin")
+
+
+@pytest.mark.parametrize("between", [
+    ["G55"],                      # a new work frame: X5 Y5 in G55 is another place
+    ["G38.2 Z-10 F50"],           # a probe stops wherever it touches
+    ["G53 G0 X0 Y0"],             # machine coordinates are not the work frame's numbers
+    ["G28"],                      # homed
+    ["G10 L2 P1 X3"],             # the offset of the frame in use changed
+])
+def test_cnc_resume_refuses_where_the_tool_is_not_known(tmp_path, between):
+    """With no move since, travelling to the old numbers would plunge in the wrong place."""
+    lines = ["G21", "G54", "G0 Z5", "G0 X5 Y5", *between, "G1 Z-1 F100", "G1 X9"]
+    prog = gcode.load(write(tmp_path, lines), "grbl")
+    with pytest.raises(StiacciatoError, match="X/Y at this line is not known"):
+        resume.cnc_preamble(prog, 5 + len(between), 5.0)
+
+
+def test_cnc_resume_after_a_machine_frame_retract_and_a_new_frame_once_a_move_sets_x_y(tmp_path):
+    """G53 and G28 with axes only make those axes unknown, and an absolute move mends them;
+    neither is a reason to refuse a restart outright, as an offset change (G92) is."""
+    lines = ["G21", "G0 X1 Y1", "G53 G0 Z-2", "G28 Z0", "G55", "G0 X7 Y8", "G0 Z1",
+             "G1 Z-0.5 F90", "G1 X8"]
+    prog = gcode.load(write(tmp_path, lines), "grbl")
+    pre = [ln.text for ln in resume.cnc_preamble(prog, 8, safe_z_mm=5.0)]
+    assert pre == ["G21G90G55G17G94", "G0Z5", "G0X7Y8", "G1Z-0.5F90", "F90"]
+
+
+def test_modal_state_tracks_mm_through_unit_switches_and_ignores_settings_words(tmp_path):
+    """Position in mm whatever the units were when it was set; `M201 X4000` (a printer's
+    acceleration), `$J=` jogs and moves after G80 are not moves of the program."""
+    lines = ["G20", "G0 X1 Y2 Z0.5", "G21", "M201 X4000 Y4000", "$J=G91X10F100", "G91 X5",
+             "G80", "X100", "G90"]
+    st = gcode.modal_state_at(gcode.load(write(tmp_path, lines), "grbl"), len(lines))
+    assert st.pos == [pytest.approx(30.4), pytest.approx(50.8), pytest.approx(12.7)]
+    assert (st.units, st.distance, st.motion) == ("G21", "G90", "G80")
+
+
+def test_modal_state_g92_declares_position_but_makes_restart_unsafe(tmp_path):
+    st = gcode.modal_state_at(gcode.load(write(tmp_path, ["G0 X5 Y5", "G92 X0 Y0"]), "grbl"), 2)
+    assert st.pos[:2] == [0.0, 0.0] and "G92X0Y0 changes coordinates" in st.unsafe
+    st = gcode.modal_state_at(gcode.load(write(tmp_path, ["G1 X5 E3", "G92 E0", "G10"]),
+                                         "marlin"), 3)
+    assert st.pos[0] == 5.0 and st.e == 0.0 and st.unsafe is None   # Marlin's G10 retracts

@@ -188,7 +188,14 @@ def marlin_frame(n: int, text: str) -> bytes:
 
 @dataclass
 class ModalState:
-    """What a controller remembers between lines, tracked to restart a job in the middle."""
+    """What a controller remembers between lines, tracked to restart a job in the middle and to
+    know where a machine held at a pause must stand.
+
+    `pos` is the tool's work position in mm (X Y Z), None where the lines do not tell: a move in
+    machine coordinates (G53, G28, G30), a probe (G38.x), a new work frame (G54-G59, G10, G92.1)
+    leave the touched axes unknown until an absolute move sets them again. `unsafe` says why a
+    restart cannot be computed at all (a G92 or G10 L20 offset, which the restart cannot redo).
+    """
 
     units: str = "G21"
     distance: str = "G90"
@@ -200,7 +207,7 @@ class ModalState:
     spindle_speed: float | None = None
     coolant: str = "M9"
     feed: float | None = None
-    pos: list[float | None] = field(default_factory=lambda: [None, None, None])  # X Y Z, file units
+    pos: list[float | None] = field(default_factory=lambda: [None, None, None])  # X Y Z, mm
     extruder_mode: str = "M82"
     e: float | None = None
     hotend: float | None = None
@@ -209,6 +216,8 @@ class ModalState:
     unsafe: str | None = None  # why a restart can't be computed, if it can't
 
     def feed_line(self, line: Line) -> None:
+        if line.text.startswith("$"):
+            return                      # settings and jogs ($J=G91X1) leave the program's modes
         ws = words(line.text)
         gs = [v for k, v in ws if k == "G"]
         ms = [v for k, v in ws if k == "M"]
@@ -218,22 +227,16 @@ class ModalState:
                 self.units = f"G{int(g)}"
             elif g in (90.0, 91.0):
                 self.distance = f"G{int(g)}"
-            elif 54.0 <= g <= 59.0:
+            elif 54.0 <= g <= 59.0 and g == int(g):
+                if f"G{int(g)}" != self.wcs:
+                    self.pos = [None, None, None]     # the work frame moved under the tool
                 self.wcs = f"G{int(g)}"
             elif g in (17.0, 18.0, 19.0):
                 self.plane = f"G{int(g)}"
             elif g in (93.0, 94.0):
                 self.feed_mode = f"G{int(g)}"
-            elif g in MOTION_G:
+            elif g in MOTION_G or g == 80.0:
                 self.motion = f"G{int(g)}"
-            elif g in (92.0, 28.0, 30.0) or (g == 10.0 and vals.get("L") == 20.0) or g == 53.0:
-                if g == 92.0 and set(vals) <= {"E"}:
-                    self.e = vals.get("E", 0.0)  # printers reset E all the time: that's fine
-                    continue
-                if g == 28.0 and not any(k in vals for k in "XYZ"):
-                    self.pos = [None, None, None]
-                    continue
-                self.unsafe = self.unsafe or f"line {line.number}: {line.text} changes coordinates"
         for m in ms:
             if m in (3.0, 4.0, 5.0):
                 self.spindle = f"M{int(m)}"
@@ -253,21 +256,43 @@ class ModalState:
             self.feed = vals["F"]
         if "S" in vals and not any(m in (104.0, 109.0, 140.0, 190.0, 106.0) for m in ms):
             self.spindle_speed = vals["S"]
-        moving = (any(g in MOTION_G for g in gs) or not gs) and not any(
-            g in (4.0, 10.0, 28.0, 30.0, 92.0, 53.0) for g in gs)
-        if moving:
-            for ax, k in enumerate("XYZ"):
-                if k in vals:
-                    cur = self.pos[ax]
-                    if self.distance == "G91":
-                        self.pos[ax] = None if cur is None else cur + vals[k]
-                    else:
-                        self.pos[ax] = vals[k]
-            if "E" in vals:
-                if self.extruder_mode == "M83":
-                    pass
-                else:
-                    self.e = vals["E"]
+        self._move(line, gs, ms, vals)
+
+    def _move(self, line: Line, gs: list[float], ms: list[float], vals: dict[str, float]) -> None:
+        """Where the line leaves the tool (non-modal commands first, then the modal motion)."""
+        axes = [ax for ax, k in enumerate("XYZ") if k in vals]
+        mm = 25.4 if self.units == "G20" else 1.0
+        if 92.0 in gs:                          # G92: the current position is declared
+            if "E" in vals or not axes:
+                self.e = vals.get("E", 0.0)     # printers reset E all the time: that's fine
+            if not axes:
+                return
+            self.unsafe = self.unsafe or f"line {line.number}: {line.text} changes coordinates"
+            for ax in axes:
+                self.pos[ax] = vals["XYZ"[ax]] * mm
+            return
+        if 10.0 in gs and "L" in vals:          # G10 L2/L20 (Marlin's bare G10 is a retract)
+            if vals["L"] == 20.0:
+                self.unsafe = self.unsafe or f"line {line.number}: {line.text} changes coordinates"
+            self.pos = [None, None, None]
+            return
+        if 92.1 in gs or any(38.0 <= g < 39.0 for g in gs):
+            self.pos = [None, None, None]       # offsets gone; a probe stops where it touches
+            return
+        if any(g in (28.0, 30.0, 53.0) for g in gs):
+            for ax in axes or range(3):         # machine-frame moves, homing: not in work terms
+                self.pos[ax] = None
+            return
+        if any(g in (4.0, 10.0, 28.1, 30.1) for g in gs) or self.motion == "G80":
+            return
+        if ms and not any(g in MOTION_G for g in gs):
+            return                              # M201 X4000, M206 X10: settings, not moves
+        for ax in axes:
+            v = vals["XYZ"[ax]] * mm
+            cur = self.pos[ax]
+            self.pos[ax] = (None if cur is None else cur + v) if self.distance == "G91" else v
+        if "E" in vals and self.extruder_mode == "M82":
+            self.e = vals["E"]
 
 
 def modal_state_at(program: Program, file_line: int) -> ModalState:

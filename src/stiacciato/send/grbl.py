@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from ..errors import StiacciatoError
 from .common import (Cancel, Eta, PauseFn, Progress, ProgressFn, SendResult, SendStopped,
                      Streamer, Throttle)
-from .gcode import Line, Program, words
+from .gcode import Line, ModalState, Program
 from .journal import Journal
 from .link import Link, LinkLost
 
@@ -596,51 +596,14 @@ class GrblStreamer(Streamer):
 
 def _positions_at(items: list[Line], pauses: dict[int, str]) -> dict[int, tuple[float | None, ...]]:
     """Work position (mm, X Y Z; None = not known from the lines) the program reaches right
-    before each pause, by item index: what a machine held at that M0 must report.
-
-    Machine-coordinate moves (G53, G28, G30) and offset changes (G92, G10) make the touched
-    axes unknown until an absolute move sets them again.
-    """
+    before each pause, by item index: what a machine held at that M0 must report. The same
+    tracker as a restart's (`ModalState`), so the two never disagree about where the tool is."""
     out: dict[int, tuple[float | None, ...]] = {}
-    pos: list[float | None] = [None, None, None]
-    inch = False
-    relative = False
-    motion = True                         # G0/G1/G2/G3 modal (G80 cancels axis moves)
+    st = ModalState()
     for idx, ln in enumerate(items):
         if ln.number in pauses:
-            out[idx] = tuple(pos)
-        ws = words(ln.text)
-        gs = [v for k, v in ws if k == "G"]
-        vals = {k: v for k, v in ws if k in "XYZ"}
-        for g in gs:
-            if g in (20.0, 21.0):
-                inch = g == 20.0
-            elif g in (90.0, 91.0):
-                relative = g == 91.0
-            elif g in (0.0, 1.0, 2.0, 3.0):
-                motion = True
-            elif g == 80.0:
-                motion = False
-        if any(g in (92.0, 92.1, 10.0) for g in gs) or any(54.0 <= g <= 59.0 for g in gs):
-            pos = [None, None, None]      # the work frame moved under the program
-            continue
-        if any(g in (28.0, 30.0, 53.0) for g in gs):
-            for ax, k in enumerate("XYZ"):
-                if k in vals or not vals:
-                    pos[ax] = None
-            continue
-        if any(g in (4.0, 28.1, 30.1, 38.2, 38.3, 38.4, 38.5) for g in gs):
-            if any(g >= 38.0 for g in gs):
-                pos = [None, None, None]  # a probe stops wherever it touches
-            continue
-        if not motion:
-            continue
-        scale = 25.4 if inch else 1.0
-        for ax, k in enumerate("XYZ"):
-            if k in vals:
-                v = vals[k] * scale
-                cur = pos[ax]
-                pos[ax] = (None if cur is None else cur + v) if relative else v
+            out[idx] = tuple(st.pos)
+        st.feed_line(ln)
     return out
 
 

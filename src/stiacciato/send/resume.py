@@ -26,11 +26,12 @@ def cnc_preamble(program: Program, after_line: int, safe_z_mm: float,
     if st.unsafe:
         raise StiacciatoError(f"cannot resume safely: {st.unsafe} (a restart cannot recompute "
                               "that offset)", file=program.path, line=after_line)
-    x, y, z = st.pos
+    inch = st.units == "G20"
+    x, y, z = (None if v is None else v / 25.4 if inch else v for v in st.pos)   # file units
     if after_line > 0 and (x is None or y is None):
         raise StiacciatoError("cannot resume: the tool's X/Y at this line is not known from the "
-                              "file", file=program.path, line=after_line)
-    inch = st.units == "G20"
+                              "file (a work-offset switch, probe or machine-frame move with no "
+                              "move since)", file=program.path, line=after_line)
     safe = safe_z_mm / 25.4 if inch else safe_z_mm
     out = [f"{st.units}G90{st.wcs}{st.plane}{st.feed_mode}", f"G0Z{_fmt(safe)}"]
     if st.spindle in ("M3", "M4"):
@@ -62,7 +63,7 @@ def printer_preamble(program: Program, after_line: int, lift_mm: float = 2.0) ->
     """Marlin restart moves: heat, restore E and modes, lift, travel, lower. No homing (it would
     crash the nozzle into the print), so it assumes the printer kept its position."""
     st: ModalState = modal_state_at(program, after_line)
-    x, y, z = st.pos
+    x, y, z = (None if v is None else v / 25.4 if st.units == "G20" else v for v in st.pos)
     if x is None or y is None or z is None:
         raise StiacciatoError("cannot resume the print: the nozzle position at this line is not "
                               "known from the file", file=program.path, line=after_line)
