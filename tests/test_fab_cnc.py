@@ -161,6 +161,12 @@ def test_refuses_a_tool_larger_than_the_relief():
         toolpath.plan(small, cnc())
 
 
+def test_plan_from_python_refuses_a_tool_the_profile_lacks():
+    """The same check as the build's (which names job.toml), for callers of plan()."""
+    with pytest.raises(StiacciatoError, match=r"no tool 'T9' in profile .*\(tools: "):
+        toolpath.plan(dome_and_box(), cnc(), toolpath.Settings(finish_tool="T9"))
+
+
 @pytest.mark.parametrize("stepover", [0.0, -1.0])
 def test_refuses_a_stepover_of_zero(stepover):
     with pytest.raises(StiacciatoError, match="step-over must be positive"):

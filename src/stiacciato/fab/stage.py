@@ -81,18 +81,11 @@ def _check_value(key: str, value: Any, where: Path | None) -> None:
 
 def _check_tools(ctx, merged: dict[str, Any], where: Path | None) -> None:
     """Tool names must be the profile's (CNC profiles; other kinds use no tools)."""
-    names = [merged[k] for k in ("finish_tool", "rough_tool") if k in merged]
-    if not names:
-        return
     prof = getattr(ctx, "profile", None)
     cnc = getattr(prof, "cnc", None)
-    if cnc is None:
-        return
-    known = [t.name for t in cnc.tools]
-    for name in names:
-        if name not in known:
-            raise StiacciatoError(f"no tool '{name}' in profile {prof.name} "
-                                  f"(tools: {', '.join(known)})", file=where)
+    if cnc is not None:
+        toolpath.check_tool_names(cnc, [merged.get(k) for k in ("finish_tool", "rough_tool")],
+                                  prof.name, where)
 
 
 def fingerprint(ctx) -> dict[str, Any]:

@@ -14,7 +14,9 @@ level removes material and leaves `allowance_mm` on the surface.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -38,12 +40,20 @@ class Settings:
     rough: bool = True             # False: finish only (soft material, shallow relief)
 
 
+def check_tool_names(cnc: Cnc, names: Sequence[str | None], profile: str | None = None,
+                     where: Path | None = None) -> None:
+    """Every named tool is in the profile's table (the build checks early, naming job.toml)."""
+    known = [t.name for t in cnc.tools]
+    for name in names:
+        if name is not None and name not in known:
+            raise StiacciatoError(f"no tool '{name}' in profile {profile or '(this one)'} "
+                                  f"(tools: {', '.join(known)})", file=where)
+
+
 def pick_tools(cnc: Cnc, s: Settings) -> tuple[Tool | None, Tool]:
     """The roughing tool (or None) and the finishing tool from the profile's tool table."""
+    check_tool_names(cnc, (s.finish_tool, s.rough_tool))
     by_name = {t.name: t for t in cnc.tools}
-    for name in (s.finish_tool, s.rough_tool):
-        if name is not None and name not in by_name:
-            raise StiacciatoError(f"no tool '{name}' in the profile (tools: {', '.join(by_name)})")
     finish = by_name[s.finish_tool] if s.finish_tool else next(
         (t for t in cnc.tools if t.role == "finish"), None)
     if finish is None:
