@@ -53,7 +53,7 @@ def test_cnc_preamble_restores_modes_then_retracts_travels_plunges(tmp_path):
     prog = gcode.load(path, "grbl")
     pre = [ln.text for ln in resume.cnc_preamble(prog, 12, safe_z_mm=5.08)]
     assert pre == ["G20G90G55G17G94", "G0Z0.2", "M4S9000", "G4P3", "M8", "G0X2.5Y1.75",
-                   "G1Z-0.05F40", "F40", "G91"]
+                   "G1Z-0.05F3.937", "F40", "G91"]        # no profile: plunge at 100 mm/min
     assert all(ln.number == 0 for ln in resume.cnc_preamble(prog, 12, 5.08))
 
 
@@ -118,3 +118,12 @@ def test_modal_state_g92_declares_position_but_makes_restart_unsafe(tmp_path):
     st = gcode.modal_state_at(gcode.load(write(tmp_path, ["G1 X5 E3", "G92 E0", "G10"]),
                                          "marlin"), 3)
     assert st.pos[0] == 5.0 and st.e == 0.0 and st.unsafe is None   # Marlin's G10 retracts
+
+
+def test_cnc_resume_plunges_slowly_not_at_the_last_cutting_feed(tmp_path):
+    """The last feed is a fast cutting one; the plunge back into the cut takes the profile's
+    plunge feed when there is one, else no more than 100 mm/min."""
+    prog = gcode.load(write(tmp_path, ["G21", "G0 Z1", "G0 X1 Y1", "G1 Z-2 F300",
+                                       "G1 X9 Z-3 F1500", "G1 X12"]), "grbl")
+    assert "G1Z-3F100" in [ln.text for ln in resume.cnc_preamble(prog, 5, 5.0)]
+    assert "G1Z-3F250" in [ln.text for ln in resume.cnc_preamble(prog, 5, 5.0, 250.0)]

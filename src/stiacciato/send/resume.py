@@ -13,6 +13,7 @@ from ..errors import StiacciatoError
 from .gcode import Line, ModalState, Program, modal_state_at
 
 SPINUP_S = 3.0
+SLOW_PLUNGE_MM_MIN = 100.0   # the restart plunge when no profile gives the tool's
 
 
 def _fmt(v: float) -> str:
@@ -43,12 +44,15 @@ def cnc_preamble(program: Program, after_line: int, safe_z_mm: float,
         out.append(f"G0X{_fmt(x)}Y{_fmt(y)}")
     feed = st.feed
     if z is not None and z < safe:
-        plunge = plunge_mm_min if plunge_mm_min is not None else feed
-        if plunge is None:
+        if plunge_mm_min is None and feed is None:
             raise StiacciatoError("cannot resume: no feed rate set before this line",
                                   file=program.path, line=after_line)
-        if inch and plunge_mm_min is not None:
-            plunge = plunge_mm_min / 25.4
+        # without a profile the file's last feed may be a fast cutting one: no faster than
+        # SLOW_PLUNGE into the cut
+        plunge = plunge_mm_min if plunge_mm_min is not None else min(
+            feed * (25.4 if inch else 1.0), SLOW_PLUNGE_MM_MIN)
+        if inch:
+            plunge = plunge / 25.4
         out.append(f"G1Z{_fmt(z)}F{_fmt(plunge)}")
     if feed is not None:
         out.append(f"F{_fmt(feed)}")

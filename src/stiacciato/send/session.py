@@ -108,10 +108,11 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
             pre = _resume.printer_preamble(program, floor) if floor > 0 else []
             warnings.append(_resume.PRINTER_RESUME_WARNING)
         else:
-            tool = prof.cnc.tools[0] if prof is not None and prof.cnc is not None else None
-            pre = _resume.cnc_preamble(program, floor, safe_z_mm,
-                                       tool.plunge_mm_min if tool is not None else None) \
-                if floor > 0 else []
+            # the file does not say which of the profile's tools is in the spindle: plunge at
+            # the slowest plunge feed of them all (the last cutting feed may be a fast one)
+            plunge = min((t.plunge_mm_min for t in prof.cnc.tools), default=None) \
+                if prof is not None and prof.cnc is not None else None
+            pre = _resume.cnc_preamble(program, floor, safe_z_mm, plunge) if floor > 0 else []
         items = pre + program.lines[program.index_after(floor):]
     due = sorted(n for n in program.pauses if n > floor)
     if due and on_pause is None:
