@@ -151,7 +151,12 @@ def test_printer_resume_needs_the_flag_and_never_homes(tmp_path):
     with pytest.raises(StiacciatoError, match="i-know-printer-resume"):
         send_file(path, "sim://marlin", "marlin", resume=True)
     c = jr.read(path.with_name("p.gcode.journal")).complete
-    emu2 = marlin()
+    # a board that resets when the port opens has lost its position: refused, nothing sent
+    emu_reset = marlin()
+    with pytest.raises(StiacciatoError, match="printer restarted when the port opened"):
+        send_file(path, emu_reset.port, "marlin", resume=True, printer_resume=True)
+    assert not any(b"G1" in ln for ln in bytes(emu_reset.received).split(b"\n"))
+    emu2 = marlin(reset_on_open=False)
     res2, stop2 = run(emu2, path, "marlin", resume=True, printer_resume=True)
     assert stop2 is None, stop2
     rest = expected(lines[c:], "marlin")
@@ -160,4 +165,8 @@ def test_printer_resume_needs_the_flag_and_never_homes(tmp_path):
     assert cmds[len(pre):] == rest
     assert not any(p.startswith("G28") for p in pre)
     assert "M190 S60" in pre and "M109 S200" in pre and any(p.startswith("G92 E") for p in pre)
+    # off the part before the heating waits and before the fan
+    lift = pre.index("G1 Z2 F600")
+    assert lift < pre.index("M190 S60") and lift < pre.index("M109 S200")
+    assert all(lift < i for i, p in enumerate(pre) if p.startswith("M106"))
     assert any("printer" in w for w in res2.warnings)

@@ -81,6 +81,7 @@ class MarlinStreamer(Streamer):
         self.history: OrderedDict[int, _Sent] = OrderedDict()
         self.next_n = 1
         self.resends = 0
+        self.rebooted = False                   # the handshake saw the board start
 
     def _write(self, data: bytes) -> None:
         self.link.write(data)
@@ -110,6 +111,7 @@ class MarlinStreamer(Streamer):
             self.messages.append(msg)
             if msg.strip() == "start":
                 greeted = True
+                self.rebooted = True            # the board (re)started: its position is gone
             if greeted:
                 quiet_until = time.monotonic() + 0.2   # let the boot chatter finish
         frame = marlin_frame(0, "M110 N0")

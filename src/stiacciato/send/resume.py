@@ -71,11 +71,14 @@ def printer_preamble(program: Program, after_line: int, lift_mm: float = 2.0) ->
     if x is None or y is None or z is None:
         raise StiacciatoError("cannot resume the print: the nozzle position at this line is not "
                               "known from the file", file=program.path, line=after_line)
+    # heaters on, then off the part at once (not minutes of heating with the nozzle in it),
+    # then wait for them, restore modes and fan, travel back and lower
     out = []
     if st.bed:
         out.append(f"M140 S{_fmt(st.bed)}")
     if st.hotend:
         out.append(f"M104 S{_fmt(st.hotend)}")
+    out += ["G91", f"G1 Z{_fmt(lift_mm)} F600", "G90"]
     if st.bed:
         out.append(f"M190 S{_fmt(st.bed)}")
     if st.hotend:
@@ -85,8 +88,7 @@ def printer_preamble(program: Program, after_line: int, lift_mm: float = 2.0) ->
         out.append(f"G92 E{_fmt(st.e or 0.0)}")
     if st.fan is not None:
         out.append(f"M106 S{_fmt(st.fan)}" if st.fan > 0 else "M107")
-    out += ["G91", f"G1 Z{_fmt(lift_mm)} F600", "G90", f"G1 X{_fmt(x)} Y{_fmt(y)} F3000",
-            f"G1 Z{_fmt(z)} F600"]
+    out += [f"G1 X{_fmt(x)} Y{_fmt(y)} F3000", f"G1 Z{_fmt(z)} F600"]
     if st.feed is not None:
         out.append(f"G1 F{_fmt(st.feed)}")
     if st.distance == "G91":

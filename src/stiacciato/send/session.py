@@ -140,6 +140,12 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
                 warnings.append("Marlin has no check mode; --check was ignored")
         streamer.warnings.extend(warnings)
         streamer.handshake()
+        if resume and floor > 0 and getattr(streamer, "rebooted", False):
+            raise StiacciatoError(
+                "cannot resume the print: the printer restarted when the port opened (most "
+                "boards reset then), so it has lost its position, and homing would crash the "
+                "nozzle into the part; stop the board resetting on open (e.g. `stty -F PORT "
+                "-hupcl` while it is up) and resume again", file=program.path)
         checked = False
         if check and protocol == "grbl":
             streamer.check()
