@@ -234,7 +234,7 @@ def test_moves_between_pixels_clear_the_surface_half_way():
     z = np.full((60, 200), 3.0, np.float32)
     z[:, 100:] = 6.0
     rel = relief(z, 0.1)
-    ball = tool("ball", 3.0)
+    ball = tool("ball", 3.0, stepdown_mm=4.0)   # one pass is allowed to reach 3 mm
     tp = toolpath.plan(rel, cnc(ball), toolpath.Settings(rough=False))
     run = tp.passes[0].runs[0]
     c = np.rint(run[:, 0] / 0.1).astype(int)
@@ -272,3 +272,15 @@ def test_a_part_that_fits_only_turned_is_milled_turned(tmp_path):
     (tmp_path / "b").mkdir()
     upright = fake_ctx(tmp_path / "b", "grbl-router")  # fits as it is: never turned
     assert not stage.run(upright, SimpleNamespace(relief=portrait))[1]["gcode"]["turned_90"]
+
+
+def test_without_roughing_the_finishing_tool_may_not_cut_deeper_than_its_step_down():
+    """--no-rough on a deep relief had the ball slot 7.8 mm deep at full feed in one pass."""
+    deep = dome_and_box()
+    with pytest.raises(StiacciatoError, match=r"with roughing off, the finishing tool '\w+' "
+                                              r"would cut [\d.]+ mm deep .* step-down \(2 mm\)"):
+        toolpath.plan(deep, cnc(tool("ball", 3.0)), toolpath.Settings(rough=False))
+    with pytest.raises(StiacciatoError, match="the profile has no roughing tool"):
+        toolpath.plan(deep, cnc(tool("ball", 3.0)), toolpath.Settings())
+    tp = toolpath.plan(deep, cnc(tool("ball", 3.0, stepdown_mm=50.0)), toolpath.Settings(rough=False))
+    assert [p.role for p in tp.passes] == ["finish"]

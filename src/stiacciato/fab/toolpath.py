@@ -114,6 +114,13 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
         raise StiacciatoError(f"the relief needs a cut {deepest:.2f} mm deep, beyond the reach "
                               f"of tool '{finish.name}' ({finish.flute_length_mm:g} mm flutes)")
 
+    if rough is None and deepest > finish.stepdown_mm + 1e-6:
+        why = "with roughing off," if not settings.rough else "the profile has no roughing tool, so"
+        raise StiacciatoError(
+            f"{why} the finishing tool '{finish.name}' would cut {deepest:.2f} mm deep into "
+            f"uncut stock in one pass, more than its step-down ({finish.stepdown_mm:g} mm): "
+            "rough first (drop --no-rough / rough = false, or give the profile a role = "
+            "\"rough\" flat end mill), or make the relief shallower")
     if rough is not None and rough.shape != "flat":
         raise StiacciatoError(f"roughing tool '{rough.name}' must be a flat end mill")
     if rough is not None:
