@@ -188,3 +188,8 @@ def test_build_end_to_end_with_livewire_and_auto_v(tmp_path: Path):
     truth = np.zeros((480, 640), np.uint8)
     cv2.circle(truth, (200, 380), 50, 1, -1)
     assert iou(mask_of(figure, truth.shape), truth.astype(bool)) >= 0.97
+    # saved by Notepad with a byte-order mark: read as the loader reads it (was a traceback)
+    (tmp_path / "regions.json").write_bytes(b"\xef\xbb\xbf" + json.dumps(lm).encode())
+    again = pipeline.build(tmp_path, until="heightmap", force=True)
+    redo = json.loads((again.out_dir / "regions.snapped.json").read_text())
+    assert redo["shapes"][1]["points"] == doc["shapes"][1]["points"]

@@ -330,6 +330,13 @@ def test_livewire_refusals_name_the_labelme_file(tmp_path):
     root = job(tmp_path, BASE + '[regions.box]\ntype = "frontal"\nheight = 0.5\n', [box])
     refused(run("build", root), "regions.json region 'box'", "livewire applies to polygons")
     no_out(root)
+    loose = poly("box", [[20, 300], [60, 300], [40, 350]])
+    loose["flags"] = {"livewire": "yes"}               # was taken silently as a plain polygon
+    root = job(tmp_path, BASE + '[regions.box]\ntype = "frontal"\nheight = 0.5\n', [loose],
+               name="loose")
+    refused(run("check", root), "regions.json", "('box'): flags.livewire must be true or false, "
+            'not "yes"')
+    no_out(root)
 
 
 def test_a_mistyped_huge_size_reads_short(tmp_path):

@@ -63,6 +63,9 @@ def parse(data: Any, path: Path) -> Annotation:
         flags = s.get("flags") or {}
         if not isinstance(flags, dict):
             raise StiacciatoError(f"{where} ('{label}'): flags must be an object", file=path)
+        if not isinstance(flags.get("livewire", False), bool):
+            raise StiacciatoError(f"{where} ('{label}'): flags.livewire must be true or false, "
+                                  f"not {json.dumps(flags['livewire'])}", file=path)
         if stype == "line":
             if label != VANISHING_LABEL:
                 raise StiacciatoError(f"{where}: a line shape must be labelled '{VANISHING_LABEL}', "

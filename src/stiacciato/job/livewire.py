@@ -211,9 +211,9 @@ def write_snapped(out_dir: Path, labelme_path: Path, image_path: Path,
     import json
     import os
 
-    from ..files import write_json
+    from ..files import read_text, write_json
 
-    raw = json.loads(Path(labelme_path).read_text(encoding="utf-8"))
+    raw = json.loads(read_text(labelme_path))    # as the loader read it: a BOM is no error
     rel = os.path.relpath(Path(image_path).resolve(), Path(final_dir or out_dir).resolve())
     path = Path(out_dir) / "regions.snapped.json"
     write_json(path, snapped_labelme(raw, snapped, image_path=Path(rel).as_posix()))
