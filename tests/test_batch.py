@@ -85,6 +85,15 @@ def test_missing_path_is_refused(tmp_path):
     assert r.exit_code == 2 and "no such job" in r.stderr
 
 
+def test_options_every_job_would_refuse_are_refused_once(three):
+    """Not 'failed' against each job (and 'not run' against the rest): one line, exit 2."""
+    for args, needle in ((("--until", "mesh"), "unknown stage 'mesh' (stages: heightmap"),
+                         (("--profile", "nope"), "nope")):
+        r = run_cli(three, *args, "--quiet")
+        assert r.exit_code == 2, r.output
+        assert needle in r.stderr and "failed" not in r.output
+
+
 def _wait_for_group_to_die(pgid: int, timeout: float = 20.0) -> bool:
     """SIGKILL is asynchronous: wait until no live (non-zombie) process of the group is left."""
     from pathlib import Path
@@ -137,10 +146,13 @@ def _staging_appears(outs: list[Path], proc: subprocess.Popen) -> None:
     raise AssertionError("no build started")
 
 
-@pytest.mark.parametrize("batch_run, whom", [(False, "group"), (True, "group"), (True, "pid")])
-def test_sigterm_cleans_the_staging_folders_like_ctrl_c(tmp_path, batch_run, whom):
-    """`timeout` and systemd signal the process group, `kill PID` the batch alone: either way the
-    builds stop (not waited out), their staging folders go, and no process is left behind."""
+@pytest.mark.parametrize("batch_run, whom, sig", [
+    (False, "group", signal.SIGTERM), (True, "group", signal.SIGTERM),
+    (True, "pid", signal.SIGTERM), (True, "group", signal.SIGINT)])
+def test_sigterm_cleans_the_staging_folders_like_ctrl_c(tmp_path, batch_run, whom, sig):
+    """`timeout` and systemd signal the process group, `kill PID` the batch alone, Ctrl-C on a
+    terminal sends SIGINT to the group: each way the builds stop (not waited out), their staging
+    folders go, no process is left behind, and the batch's record says it was interrupted."""
     root = tmp_path / "jobs"
     _big_jobs(root, 2)
     cmd = ["batch", str(root), "-j", "2", "--json", str(tmp_path / "b.json"), "--quiet"] \
@@ -151,16 +163,18 @@ def test_sigterm_cleans_the_staging_folders_like_ctrl_c(tmp_path, batch_run, who
     outs = [root / f"j{k}" / "out" for k in range(2)]
     _staging_appears(outs, proc)
     if whom == "group":
-        os.killpg(proc.pid, signal.SIGTERM)
+        os.killpg(proc.pid, sig)
     else:
-        os.kill(proc.pid, signal.SIGTERM)
+        os.kill(proc.pid, sig)
     rc = proc.wait(timeout=120)
     # workers, fork server and resource tracker leave too, none waits for work from a dead batch
     assert _wait_for_group_to_die(proc.pid, timeout=10.0)
-    assert rc == 128 + signal.SIGTERM
+    assert rc == 128 + sig
     assert not [p for o in outs if o.is_dir() for p in o.glob(".build-*")]
     if batch_run:      # stopped, not waited out: the two 6 MP builds had only just begun
         assert not all((o / "report.json").exists() for o in outs)
+        record = json.loads((tmp_path / "b.json").read_text())   # not a previous run's record
+        assert record["counts"].get("interrupted", 0) >= 1
 
 
 def test_killing_a_batch_leaves_no_half_written_outputs(tmp_path):

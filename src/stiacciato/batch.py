@@ -16,6 +16,7 @@ import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
+from multiprocessing.managers import SyncManager
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +44,7 @@ class BatchResult:
 
     @property
     def failed(self) -> tuple[JobOutcome, ...]:
-        return tuple(o for o in self.outcomes if o.status in ("failed", "not run"))
+        return tuple(o for o in self.outcomes if o.status in ("failed", "not run", "interrupted"))
 
     def as_json(self) -> dict[str, Any]:
         counts: dict[str, int] = {}
@@ -89,6 +90,10 @@ def _worker_init(batch_pid: int) -> None:
 
     cv2.setNumThreads(1)
     exit_on_sigterm()
+    # Ctrl-C reaches the whole process group: the batch alone takes it and stops its workers
+    # with SIGTERM; a worker acting on it as well would be cut short by that SIGTERM in the
+    # middle of its own cleanup, leaving its staging folder behind
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     def watch() -> None:
         while True:
@@ -169,12 +174,22 @@ def run(paths: Iterable[str | Path], *, workers: int | None = None, until: str |
         profile: str | None = None, keep_going: bool = False, force: bool = False,
         on_event: Event | None = None) -> BatchResult:
     """Build every job found; without `keep_going`, start no new job after a failure."""
+    # options every job would refuse alike are refused once, before any job is listed failed
+    from . import pipeline, profiles
+
+    if until is not None and until not in pipeline.stage_names():
+        raise StiacciatoError(f"unknown stage '{until}' (stages: "
+                              f"{', '.join(pipeline.stage_names())})")
+    if profile is not None and not (profile.endswith(".toml") or "/" in profile):
+        profiles.load(profile)          # a name; a path may be relative to each job
     jobs = [str(j) for j in find_jobs(paths)]
     workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
+    options = {"until": until, "profile": profile, "keep_going": keep_going, "force": force}
     t0 = time.perf_counter()
     notify = on_event or (lambda job, stage, message: None)
     ctx = multiprocessing.get_context("forkserver")
-    manager = ctx.Manager()
+    manager = SyncManager(ctx=ctx)
+    manager.start(_ignore_sigint)       # the progress queue outlives a Ctrl-C to the group
     events = manager.Queue()
     stop = threading.Event()
 
@@ -198,8 +213,16 @@ def run(paths: Iterable[str | Path], *, workers: int | None = None, until: str |
             try:
                 todo = _schedule(pool, jobs, workers, keep_going, notify, outcomes,
                                  (until, profile, force, events))
-            except BaseException:   # SIGTERM or Ctrl-C on the batch alone: its builds stop too,
-                _stop_workers(pool)    # rather than the pool's shutdown waiting them out
+            except (KeyboardInterrupt, SystemExit) as sig:   # Ctrl-C, SIGTERM: the builds
+                _stop_workers(pool)       # stop too, rather than the pool's shutdown waiting
+                code = 130 if isinstance(sig, KeyboardInterrupt) else \
+                    (sig.code if isinstance(sig.code, int) else 1)
+                for job in jobs:
+                    outcomes.setdefault(job, JobOutcome(job, "interrupted",
+                                                        error="stopped by a signal"))
+                raise Interrupted(_result(jobs, outcomes, workers, t0, options), code) from None
+            except BaseException:
+                _stop_workers(pool)
                 raise
             for job in todo:
                 outcomes[job] = JobOutcome(job, "not run", error="not started after an earlier "
@@ -208,6 +231,24 @@ def run(paths: Iterable[str | Path], *, workers: int | None = None, until: str |
         stop.set()
         listener.join(timeout=1)
         manager.shutdown()
+    return _result(jobs, outcomes, workers, t0, options)
+
+
+def _result(jobs: list[str], outcomes: dict[str, JobOutcome], workers: int, t0: float,
+            options: dict[str, Any]) -> BatchResult:
     return BatchResult(tuple(outcomes[j] for j in jobs), workers, time.perf_counter() - t0,
-                       {"until": until, "profile": profile, "keep_going": keep_going,
-                        "force": force})
+                       options)
+
+
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+class Interrupted(Exception):
+    """The batch was stopped by Ctrl-C or SIGTERM: `result` has the jobs that ended, the others
+    `interrupted`; `code` is the exit status the signal asks for (130, 143)."""
+
+    def __init__(self, result: BatchResult, code: int) -> None:
+        super().__init__(f"interrupted (exit {code})")
+        self.result = result
+        self.code = code

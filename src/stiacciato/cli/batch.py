@@ -34,50 +34,69 @@ def command(paths: tuple[Path, ...], workers: int | None, until: str | None, pro
                                  ", not a folder"), file=json_path)
     rows: dict[str, list[str]] = {}
     started: dict[str, float] = {}
-    finished: set[str] = set()
+    ended: dict[str, float] = {}
 
     def on_event(job: str, stage: str, message: str) -> None:
-        if job in finished:
+        if job in ended:
             return
-        if stage in ("built", "up to date", "failed"):
-            finished.add(job)
         started.setdefault(job, time.monotonic())
+        if stage in ("built", "up to date", "failed"):
+            ended[job] = time.monotonic()           # its clock stops with it
         rows[job] = [stage, message]
         if not quiet and not sys.stderr.isatty():
             click.echo(f"{Path(job).name}: {stage} {message}".rstrip(), err=True)
 
-    if quiet or not sys.stderr.isatty():
-        result = batch.run(paths, workers=workers, until=until, profile=profile,
-                           keep_going=keep_going, force=force, on_event=on_event)
-    else:
-        from rich.console import Console
-        from rich.live import Live
-        from rich.table import Table
+    def run(on: batch.Event) -> batch.BatchResult:
+        return batch.run(paths, workers=workers, until=until, profile=profile,
+                         keep_going=keep_going, force=force, on_event=on)
 
-        def table() -> Table:
-            t = Table("job", "stage", "time", "result")
-            for job, (stage, msg) in rows.items():
-                secs = time.monotonic() - started[job]
-                done = stage in ("built", "up to date", "failed")
-                t.add_row(Path(job).name, "" if done else stage, f"{secs:.1f} s",
-                          stage if done else msg)
-            return t
-
-        with Live(table(), console=Console(stderr=True), refresh_per_second=4) as live:
-            def refresh(job: str, stage: str, message: str) -> None:
-                on_event(job, stage, message)
-                live.update(table())
-
-            result = batch.run(paths, workers=workers, until=until, profile=profile,
-                               keep_going=keep_going, force=force, on_event=refresh)
+    try:
+        result = run(on_event) if quiet or not sys.stderr.isatty() else \
+            _live(run, on_event, rows, started, ended)
+    except batch.Interrupted as stop:    # Ctrl-C, SIGTERM: the record says what ended, and how
+        write_json(json_path, stop.result.as_json())
+        _summary(stop.result, json_path, "interrupted: ")
+        sys.exit(stop.code)
     write_json(json_path, result.as_json())
+    _summary(result, json_path)
+    if result.failed:
+        sys.exit(1)
+
+
+def _live(run, on_event, rows: dict[str, list[str]], started: dict[str, float],
+          ended: dict[str, float]) -> batch.BatchResult:
+    """The batch with a live table of its jobs on a terminal."""
+    from rich.console import Console
+    from rich.live import Live
+    from rich.table import Table
+
+    def table() -> Table:
+        t = Table("job", "stage", "time", "result")
+        for job, (stage, msg) in rows.items():
+            secs = ended.get(job, time.monotonic()) - started[job]
+            done = stage in ("built", "up to date", "failed")
+            t.add_row(Path(job).name, "" if done else stage, f"{secs:.1f} s",
+                      stage if done else msg)
+        return t
+
+    with Live(table(), console=Console(stderr=True), refresh_per_second=4) as live:
+        def refresh(job: str, stage: str, message: str) -> None:
+            on_event(job, stage, message)
+            live.update(table())
+
+        return run(refresh)
+
+
+def _summary(result: batch.BatchResult, json_path: Path, head: str = "") -> None:
     built = [o for o in result.outcomes if o.status == "built"]
     fresh = [o for o in result.outcomes if o.status == "up to date"]
     failed = sum(o.status == "failed" for o in result.outcomes)
-    not_run = len(result.failed) - failed
-    click.echo(f"{len(result.outcomes)} jobs on {result.workers} workers in {result.seconds:.1f} s: "
-               f"{len(built)} built, {len(fresh)} up to date, {failed} failed"
-               + (f", {not_run} not run" if not_run else ""))
+    not_run = sum(o.status == "not run" for o in result.outcomes)
+    stopped = sum(o.status == "interrupted" for o in result.outcomes)
+    click.echo(f"{head}{len(result.outcomes)} jobs on {result.workers} workers in "
+               f"{result.seconds:.1f} s: {len(built)} built, {len(fresh)} up to date, "
+               f"{failed} failed" + (f", {not_run} not run" if not_run else "")
+               + (f", {stopped} interrupted" if stopped else ""))
     for o in built:
         click.echo(f"  built       {o.job}  ({', '.join(o.ran)}; {o.seconds:.1f} s)")
     for o in fresh:
@@ -85,5 +104,3 @@ def command(paths: tuple[Path, ...], workers: int | None, until: str | None, pro
     for o in result.failed:
         click.echo(f"  {o.status:<11} {o.job}: {o.error}")
     click.echo(f"  record: {json_path}")
-    if result.failed:
-        sys.exit(1)
