@@ -14,6 +14,7 @@ instead, so no display is needed.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shutil
 import subprocess
@@ -83,9 +84,12 @@ def heightmap(rows: int, cols: int) -> np.ndarray:
 def ours(z: np.ndarray, rough: bool, out: Path) -> dict:
     rel = Relief(z=z, mm_per_px=MM, base_mm=BASE_MM, depth_mm=float(z.max() - BASE_MM),
                  labels=np.zeros(z.shape, np.int32), names=())
-    cnc = Cnc(safe_z_mm=5.0, stock_thickness_mm=20.0, tools=(FLAT, BALL), tolerance_mm=TOL)
+    # finishing only, as image-to-gcode mills: one pass to full depth, which the build refuses
+    # for the profile's ball (1 mm step-down), so the bench's ball may cut the whole depth
+    ball = BALL if rough else dataclasses.replace(BALL, stepdown_mm=BASE_MM + DEPTH_MM)
+    cnc = Cnc(safe_z_mm=5.0, stock_thickness_mm=20.0, tools=(FLAT, ball), tolerance_mm=TOL)
     t0 = time.perf_counter()
-    compensate(z - z.max(), BALL, MM)
+    compensate(z - z.max(), ball, MM)
     t_comp = time.perf_counter() - t0
     t0 = time.perf_counter()
     tp = toolpath.plan(rel, cnc, toolpath.Settings(direction="x", rough=rough))
@@ -93,10 +97,10 @@ def ours(z: np.ndarray, rough: bool, out: Path) -> dict:
     t0 = time.perf_counter()
     files = gcode.write(tp, out, "bench")
     t_write = time.perf_counter() - t0
-    text_lines = sum(1 for _ in open(files[0]))
+    text_lines = sum(sum(1 for _ in open(f)) for f in files)      # one file per tool
     res = {"rough": rough, "compensation_s": round(t_comp, 2), "toolpath_s": round(t_plan, 2),
            "write_s": round(t_write, 2), "total_s": round(t_plan + t_write, 2),
-           "gcode_bytes": files[0].stat().st_size, "gcode_lines": text_lines,
+           "gcode_bytes": sum(f.stat().st_size for f in files), "gcode_lines": text_lines,
            "points": int(sum(len(r) for p in tp.passes for r in p.runs))}
     return res | {"_tp": tp, "_rel": rel, "_file": files[0]}
 

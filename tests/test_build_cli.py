@@ -37,7 +37,20 @@ def test_build_send_streams_the_program_to_the_emulator(tmp_path):
             "--port", "sim://grbl?speed=2000", "--quiet")
     assert r.exit_code == 0, r.output
     assert "gcode" in r.output and "sent" in r.output and "to grbl" in r.output
-    assert (root / "out" / "relief.gcode.journal").is_file()
+    # one file per tool: the roughing is sent; the finish waits for the operator's tool change
+    out = root / "out"
+    assert (out / "relief-1-rough.gcode.journal").is_file()
+    assert not (out / "relief-2-finish.gcode.journal").exists()
+    assert "next: load the tool that relief-2-finish.gcode names, zero Z on the" in r.output
+    assert (f"`stiacciato send {out / 'relief-2-finish.gcode'} --port sim://grbl?speed=2000 "
+            "--profile grbl-router`") in r.output
+    # asked for one file: the tool change is an M0, which a dry run resumes by itself
+    (root / "job.toml").write_text((root / "job.toml").read_text()
+                                   + "\n[gcode]\nsplit_tools = false\n")
+    r = run("build", root, "--profile", "grbl-router", "--width-mm", 60, "--send",
+            "--port", "sim://grbl?speed=2000", "--quiet")
+    assert r.exit_code == 0, r.output
+    assert (out / "relief.gcode.journal").is_file() and "next:" not in r.output
     assert "resumed (a dry run)" in r.stderr                   # the tool change's M0
     r = run("build", root, "--profile", "grbl-router", "--width-mm", 60, "--send",
             "--port", "sim://grbl?speed=2000", "--resume-pauses", "--quiet")

@@ -50,7 +50,7 @@ def test_synthetic_relief_mills_within_tolerance(tmp_path, direction):
     rel = dome_and_box()
     c = cnc()
     tp = toolpath.plan(rel, c, toolpath.Settings(direction=direction))
-    files = gcode.write(tp, tmp_path, "dome")
+    files = gcode.write(tp, tmp_path, "dome", split_tools=False)     # one file, M0 between
     text = files[0].read_text()
     assert_grbl(text)
     changes = sum(a.tool != b.tool for a, b in zip(tp.passes, tp.passes[1:]))
@@ -69,14 +69,38 @@ def test_synthetic_relief_mills_within_tolerance(tmp_path, direction):
     assert info["bounds_mm"]["Z"][0] >= -(rel.z.max() - rel.z.min()) - 1e-3
 
 
-def test_split_tools_writes_one_file_per_tool(tmp_path):
-    tp = toolpath.plan(dome_and_box(), cnc(), toolpath.Settings(direction="both"))
-    files = gcode.write(tp, tmp_path, "dome", split_tools=True)
+def test_one_file_per_tool_by_default_the_second_zeroed_where_roughing_left_the_top(tmp_path):
+    """GRBL cannot be zeroed while held at an M0, so by default each tool gets its own file;
+    the finishing file says where roughing left the stock top (Z0) to touch off on."""
+    z = np.full((150, 200), 3.0, np.float32)
+    z[40:90, 120:170] += 4.0                        # a 10 x 10 mm plateau, the highest part
+    tp = toolpath.plan(relief(z, 0.2, 3.0), cnc(), toolpath.Settings(direction="both"))
+    files = gcode.write(tp, tmp_path, "plateau")
     # finishing along X and then Y is one tool, so one file
     assert [f.name for f in files] == ["relief-1-rough.gcode", "relief-2-finish.gcode"]
     for f in files:
         assert_grbl(f.read_text())
         assert "\nM0\n" not in f.read_text()
+    x, y, width = tp.touch_off_mm
+    assert (x, y) == pytest.approx((29.0, 17.0), abs=0.3) and width == pytest.approx(10, abs=0.3)
+    assert f"(MSG,Load ball3 3 mm ball; Z0 on the uncut top at X{x:g} Y{y:g})" in \
+        files[1].read_text() and "Z0 on the stock top)" in files[0].read_text()
+    # there the stock top survives: no roughing tip below Z0 within the flat's radius + width/2
+    rough = tp.passes[0]
+    pts = np.vstack(rough.runs)
+    below = pts[pts[:, 2] < -1e-6]
+    reach = np.hypot(below[:, 0] - x, below[:, 1] - y).min()
+    assert width > 0 and reach >= rough.tool.diameter_mm / 2 + width / 2 - 2 * tp.mm_per_px
+    # the dome and box peak at the box's corner: no patch left, so zero on the bed
+    peak = toolpath.plan(dome_and_box(), cnc())
+    assert peak.touch_off_mm is None
+    text = gcode.write(peak, tmp_path / "peak", "dome")[1].read_text()
+    assert "(MSG,Load ball3 3 mm ball; no top left: bed is Z-20)" in text
+    # a single tool is one file, relief.gcode, whatever the setting
+    one = toolpath.plan(dome_and_box(), cnc(tool("ball", 3.0, stepdown_mm=50.0)),
+                        toolpath.Settings(rough=False))
+    assert [f.name for f in gcode.write(one, tmp_path / "one", "dome")] == ["relief.gcode"]
+    assert one.touch_off_mm is None
 
 
 def test_douglas_peucker_keeps_every_sample_within_tolerance():
@@ -131,7 +155,8 @@ def test_stage_writes_gcode_simulation_image_and_report(tmp_path):
     ctx = fake_ctx(tmp_path, "grbl-router", {"direction": "both"})
     prog, section = stage.run(ctx, SimpleNamespace(relief=dome_and_box()))
     g = section["gcode"]
-    assert prog.kind == "cnc" and [p.name for p in prog.files] == ["relief.gcode"]
+    assert prog.kind == "cnc" and [p.name for p in prog.files] == ["relief-1-rough.gcode",
+                                                                  "relief-2-finish.gcode"]
     assert (ctx.stage_dir / "cnc-sim.png").is_file()
     assert g["simulation"]["max_gouge_mm"] <= 0.05
     assert [p["role"] for p in g["passes"]] == ["rough", "finish", "finish"]
@@ -218,12 +243,21 @@ def test_gcode_command_end_to_end(tmp_path, profile):
                                        "--profile", profile])
     assert result.exit_code == 0, result.output
     rep = pipeline.read_report(out)["gcode"]
-    assert (out / "relief.gcode").is_file()
     if profile == "grbl-router":
+        assert rep["files"] == ["relief-1-rough.gcode", "relief-2-finish.gcode"]
         assert (out / "cnc-sim.png").is_file()
         assert rep["simulation"]["max_gouge_mm"] <= 0.05
-        assert_grbl((out / "relief.gcode").read_text())
+        for f in rep["files"]:
+            assert_grbl((out / f).read_text())
+        t = rep["touch_off"]
+        assert f"zero Z on the uncut stock top at X{t['x_mm']:g} Y{t['y_mm']:g}" in result.output
+        again = CliRunner().invoke(main, ["gcode", str(REPO / "jobs" / "piazza"), "--out",
+                                          str(out), "--profile", profile, "--one-file"])
+        assert again.exit_code == 0, again.output       # and the split files are gone
+        assert sorted(f.name for f in out.glob("*.gcode")) == ["relief.gcode"]
+        assert "\nM0\n" in (out / "relief.gcode").read_text()
     else:
+        assert (out / "relief.gcode").is_file()
         assert rep["layers"] == rep["expected_layers"] and rep["print_time_s"] > 0
 
 
@@ -266,8 +300,9 @@ def test_a_part_that_fits_only_turned_is_milled_turned(tmp_path):
     g = section["gcode"]
     assert g["turned_90"] and "painting's top toward X+" in g["origin"]
     assert g["stock_mm"][:2] == pytest.approx([50.0, 30.0])
-    assert g["bounds_mm"]["X"] == pytest.approx([0.0, 50.0])    # the painting's height on X
-    assert g["bounds_mm"]["Y"] == pytest.approx([0.0, 30.0])
+    finish = g["bounds_mm"][-1]                                 # one file per tool
+    assert finish["X"] == pytest.approx([0.0, 50.0])           # the painting's height on X
+    assert finish["Y"] == pytest.approx([0.0, 30.0])
     assert g["simulation"]["max_gouge_mm"] <= 0.05
     (tmp_path / "b").mkdir()
     upright = fake_ctx(tmp_path / "b", "grbl-router")  # fits as it is: never turned
@@ -284,3 +319,21 @@ def test_without_roughing_the_finishing_tool_may_not_cut_deeper_than_its_step_do
         toolpath.plan(deep, cnc(tool("ball", 3.0)), toolpath.Settings())
     tp = toolpath.plan(deep, cnc(tool("ball", 3.0, stepdown_mm=50.0)), toolpath.Settings(rough=False))
     assert [p.role for p in tp.passes] == ["finish"]
+
+
+def test_a_coarse_heightmap_is_resampled_to_the_finishing_step_over(tmp_path):
+    """800 px milled 600 mm wide is 0.75 mm a pixel: the scan lines stood 0.75 mm apart, not
+    the ball's 0.3 mm, and nothing said so."""
+    ctx = fake_ctx(tmp_path, "grbl-router")
+    coarse = dome_and_box(mm=0.75, rows=60, cols=80)
+    prog, section = stage.run(ctx, SimpleNamespace(relief=coarse))
+    g = section["gcode"]
+    assert g["resampled"]["from_mm_per_px"] == 0.75 and g["resampled"]["mm_per_px"] == 0.25
+    finish = [p for p in g["passes"] if p["role"] == "finish"]
+    assert finish and all(p["stepover_mm"] <= 0.3 for p in finish)
+    assert g["simulation"]["max_gouge_mm"] <= 0.05
+    assert g["stock_mm"][:2] == pytest.approx([coarse.width_mm, coarse.height_mm])
+    (tmp_path / "fine").mkdir()
+    fine = stage.run(fake_ctx(tmp_path / "fine", "grbl-router"),
+                     SimpleNamespace(relief=dome_and_box(mm=0.2)))[1]["gcode"]
+    assert "resampled" not in fine                        # already finer than the step-over

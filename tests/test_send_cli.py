@@ -14,7 +14,10 @@ from click.testing import CliRunner
 
 from stiacciato.cli import main
 
-from test_send_support import TOOL_CHANGE_MSG, cnc_lines, printer_lines, tool_change_lines, write
+from stiacciato.send import journal as jr
+
+from test_send_support import (TOOL_CHANGE_MSG, cnc_lines, grbl, printer_lines, tool_change_lines,
+                               write)
 
 
 def _run(*args: str):
@@ -88,6 +91,28 @@ def test_headless_pauses_dry_run_goes_on_real_port_refused_unless_told(tmp_path)
     r = _run(str(nc), "--port", "sim://grbl?speed=2000", "-q", "--resume-pauses")
     assert r.exit_code == 0, r.output
     assert "resumed (--resume-pauses)" in r.output
+
+
+def test_resume_pauses_never_skips_a_tool_change_on_a_real_port(tmp_path):
+    """On a real port --resume-pauses stops at a tool change (the new tool is not zeroed, and
+    GRBL cannot be zeroed while held); the journal lets `--resume` go on from the pause."""
+    lines = tool_change_lines(30, 30)
+    nc = write(tmp_path, lines)
+    m0 = lines.index("M0") + 1
+    emu = grbl(speed=2000.0)             # a pty: to the sender a real serial port
+    r = _run(str(nc), "--port", emu.port, "--protocol", "grbl", "-q", "--resume-pauses")
+    assert r.exit_code != 0, r.output
+    assert "never skipped unattended" in r.output and "Traceback" not in r.output
+    ran = emu.executed
+    assert "M0" in ran and "G4P0.5" not in ran[ran.index("M0"):]     # held at the M0, no further
+    before = max(i for i, x in enumerate(lines[: m0 - 1], 1) if not x.startswith("("))
+    assert jr.read(tmp_path / "job.nc.journal").complete == before     # all before the M0
+    # a pause that is no tool change goes on by itself
+    other = [x if not x.startswith("(MSG") else "(MSG,Check the clamps)" for x in lines]
+    nc2 = write(tmp_path, other, "job2.nc")
+    emu2 = grbl(speed=2000.0)
+    r = _run(str(nc2), "--port", emu2.port, "--protocol", "grbl", "-q", "--resume-pauses")
+    assert r.exit_code == 0 and "resumed (--resume-pauses)" in r.output, r.output
 
 
 def _interactive(tmp_path, type_ahead: bytes = b""):

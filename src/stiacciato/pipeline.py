@@ -146,7 +146,8 @@ def build(
                               file=out_dir) from None
     try:   # from here on the staging folder goes, whatever happens (Ctrl-C, SIGTERM too)
         _clean_stale_staging(out_dir)
-        old = {} if force else read_report(out_dir)
+        published = read_report(out_dir)       # what out/ holds now, --force or not
+        old = {} if force else published
         ctx = StageContext(root=root, config=cfg, out_dir=out_dir, stage_dir=stage_dir,
                            profile_name=profile, options=dict(options or {}),
                            progress=progress or _quiet)
@@ -198,7 +199,7 @@ def build(
                 outputs[name] = old["outputs"][name]
                 keys[name] = old.get("stage_keys", {}).get(name, [])
                 report.update({k: old[k] for k in keys[name] if k in old})
-        stale = ({f for fs in old.get("outputs", {}).values() for f in fs}
+        stale = ({f for fs in published.get("outputs", {}).values() for f in fs}
                  - {f for fs in outputs.values() for f in fs})
         report["stages"] = [n for n, _ in wanted]
         report["ran"] = ran

@@ -99,9 +99,16 @@ def _send(result: pipeline.BuildResult, port: str, profile: str | None,
     if not files:
         raise StiacciatoError(f"profile {result.report.get('relief', {}).get('profile', '?')} makes "
                               "no G-code to send (export-only machine)")
-    if len(files) > 1:
-        raise StiacciatoError(f"the G-code is split into {len(files)} files (one per tool): send "
-                              "each with `stiacciato send FILE --port PORT` after the tool change")
     name = profile or result.report.get("relief", {}).get("profile")
     click.get_current_context().invoke(send_cli.command, file=result.out_dir / files[0], port=port,
                                        profile=name, resume_pauses=resume_pauses)
+    if len(files) > 1:
+        # one file per tool: the operator changes and zeroes the tool between them, with the
+        # machine idle (GRBL cannot be jogged or zeroed while held at an M0)
+        t = result.report.get("gcode", {}).get("touch_off")
+        where = (f"zero Z on the stock top roughing left at X{t['x_mm']:g} Y{t['y_mm']:g} "
+                 f"({t['width_mm']:g} mm wide)") if t else "zero Z on the stock top"
+        for f in files[1:]:
+            click.echo(f"next: load the tool that {f} names, {where}, then run "
+                       f"`stiacciato send {result.out_dir / f} --port {port}"
+                       + (f" --profile {name}" if name else "") + "`")

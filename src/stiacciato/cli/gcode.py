@@ -21,8 +21,9 @@ from ..fab.info import DEFAULT_RAPID_MM_MIN, hms, info
 @click.option("--allowance", "allowance_mm", type=float, default=None,
               help="Stock the CNC roughing leaves for the finish, mm (default 0.3).")
 @click.option("--no-rough", is_flag=True, help="CNC: finish only, no roughing pass.")
-@click.option("--split-tools", is_flag=True, default=None,
-              help="CNC: one file per tool instead of M0 pauses between tools.")
+@click.option("--split-tools/--one-file", default=None,
+              help="CNC: one file per tool (the default when the tool changes: GRBL cannot be "
+                   "re-zeroed at an M0), or one file with an M0 pause at each tool change.")
 @click.option("--no-sim", is_flag=True, help="CNC: skip the simulated cut.")
 @click.option("--force", is_flag=True, help="Rebuild every stage even if up to date.")
 def command(job: Path, out: Path | None, profile: str | None, direction: str | None,
@@ -30,7 +31,7 @@ def command(job: Path, out: Path | None, profile: str | None, direction: str | N
             split_tools: bool | None, no_sim: bool, force: bool) -> None:
     """Write the G-code JOB's machine profile needs (slice for FDM, mill for CNC)."""
     opts = {"direction": direction, "stepover_mm": stepover_mm, "allowance_mm": allowance_mm,
-            "rough": False if no_rough else None, "split_tools": split_tools or None,
+            "rough": False if no_rough else None, "split_tools": split_tools,
             "simulate": False if no_sim else None}
     opts = {k: v for k, v in opts.items() if v is not None}
     result = pipeline.build(job, out=out, until="gcode", profile=profile,
@@ -50,11 +51,24 @@ def command(job: Path, out: Path | None, profile: str | None, direction: str | N
         click.echo(f"  {g['lines']} lines; cutting {g['cutting_time']} at the feeds")
         if g.get("turned_90"):
             click.echo("  turned 90 degrees to fit the machine: the painting's top toward X+")
+        fine = g.get("resampled")
+        if fine:
+            click.echo(f"  {fine['why']} (now {fine['mm_per_px']:g} mm a sample)")
+            if "warning" in fine:
+                click.echo(f"  warning: {fine['warning']}")
+        t = g.get("touch_off")
+        if t:
+            click.echo(f"  after roughing, zero Z on the uncut stock top at X{t['x_mm']:g} "
+                       f"Y{t['y_mm']:g} ({t['width_mm']:g} mm wide there)")
         sim = g.get("simulation")
         if sim:
             click.echo(f"  simulated cut: gouge {sim['max_gouge_mm']:.3f} mm "
                        f"(tolerance {sim['tolerance_mm']:g}), RMS {sim['rms_deviation_mm']:.3f} mm, "
                        f"{100 * sim['within_0.1mm_share']:.1f} % within 0.1 mm -> {sim['image']}")
+            if sim.get("unreachable_area_mm2"):
+                click.echo(f"  the tools cannot reach {sim['unreachable_area_mm2']:g} mm2 (inner "
+                           f"corners finer than the ball): up to {sim['max_material_left_mm']:g} "
+                           "mm left there")
     else:
         click.echo(f"  {g.get('note', 'no G-code for this profile')}")
 

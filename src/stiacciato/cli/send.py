@@ -75,6 +75,10 @@ class _Prompt:
     def __call__(self, pause: Pause) -> bool:
         with self.display.suspended():
             _say_pause(pause)
+            if pause.tool_change:
+                click.echo("stiacciato: GRBL cannot jog or zero while held here: to zero the new "
+                           "tool, Ctrl-C (the machine goes idle), zero it, then `send --resume` "
+                           "goes on from this pause", err=True)
             click.echo("stiacciato: press Enter to resume, Ctrl-C to stop", err=True)
             return self._enter()
 
@@ -97,12 +101,18 @@ class _Prompt:
         return False
 
 
-def _auto_resume(dry_run: bool) -> PauseFn:
-    """Show each pause's message and go on (--resume-pauses, or a headless dry run)."""
-    why = "a dry run" if dry_run else "--resume-pauses"
+def _auto_resume(told: bool, real_port: bool) -> PauseFn:
+    """Show each pause's message and go on (--resume-pauses, or a headless dry run); a tool
+    change on a real machine stops the job instead (a new tool nobody zeroed would gouge)."""
+    why = "--resume-pauses" if told else "a dry run"
 
     def resume(pause: Pause) -> bool:
         _say_pause(pause)
+        if pause.tool_change and real_port:
+            click.echo("stiacciato: a tool change is never skipped unattended: stopping here. "
+                       "Change and zero the tool, then `--resume` from a terminal goes on from "
+                       "this pause", err=True)
+            return False
         click.echo(f"stiacciato: resumed ({why})", err=True)
         return True
     return resume
@@ -143,7 +153,7 @@ def command(file: Path, port: str, protocol: str | None, baud: int | None, profi
         # to, or in a dry run (no tool to change); else send_file refuses the file up front.
         on_pause: PauseFn | None = None
         if resume_pauses or (port.startswith("sim://") and not sys.stdin.isatty()):
-            on_pause = _auto_resume(dry_run=not resume_pauses)
+            on_pause = _auto_resume(resume_pauses, real_port=not port.startswith("sim://"))
         elif sys.stdin.isatty():
             on_pause = _Prompt(display, cancel)
         try:

@@ -131,9 +131,23 @@ def _comment(text: str) -> str:
 
 
 def tool_label(p: Pass) -> str:
+    """The tool as the operator reads it: its name, with size and shape unless the name says
+    them already ("T2 3 mm ball nose", not "T2 3 mm ball nose 3 mm ball")."""
     t = p.tool
     shape = {"flat": "flat", "ball": "ball", "v": f"V{t.angle_deg:g}"}[t.shape]
-    return f"{t.name} {t.diameter_mm:g} mm {shape}"
+    size = f"{t.diameter_mm:g} mm"
+    if size in t.name and shape.lower() in t.name.lower():
+        return t.name
+    return f"{t.name} {size} {shape}"
+
+
+def zero_hint(tp: Toolpath) -> str:
+    """Where to zero the tool that follows roughing (short: it goes in a GRBL message): on
+    the patch of stock top roughing left, else on the bed, the stock's thickness below Z0."""
+    if tp.touch_off_mm is None:
+        return f"no top left: bed is Z-{tp.stock_mm[2]:g}"
+    x, y, _ = tp.touch_off_mm
+    return f"Z0 on the uncut top at X{x:g} Y{y:g}"
 
 
 def pass_lines(p: Pass, safe_z: float, clear_z: float) -> list[str]:
@@ -179,16 +193,21 @@ def pass_lines(p: Pass, safe_z: float, clear_z: float) -> list[str]:
 
 
 def program_lines(tp: Toolpath, passes: Iterable[Pass], title: str, rpm_dwell_s: float = 3.0,
-                  ) -> list[str]:
-    """A whole GRBL file for `passes`: header, each tool (M0 pause between), end with M30."""
+                  after_roughing: bool = False) -> list[str]:
+    """A whole GRBL file for `passes`: header, each tool (M0 pause between), end with M30.
+
+    `after_roughing`: the file's first tool follows another file's roughing, so it is zeroed on
+    what roughing left of the stock top (`zero_hint`), not anywhere on it.
+    """
     passes = list(passes)
     w, h, th = tp.stock_mm
     safe = tp.safe_z_mm
     clear = min(1.0, safe)
+    tools = list(dict.fromkeys(tool_label(p) for p in passes))
     lines = [
         _comment(f"stiacciato {__version__}: {title}"),
         _comment(f"stock {w:g} x {h:g} x {th:g} mm; X0 Y0 lower left; Z0 stock top"),
-        _comment("tools: " + ", ".join(tool_label(p) for p in passes)),
+        *(_comment(f"uses {t}") for t in tools),
         "G21 G90 G17 G94",
         "M5",
         f"G0 Z{fmt(safe)}",
@@ -200,15 +219,25 @@ def program_lines(tp: Toolpath, passes: Iterable[Pass], title: str, rpm_dwell_s:
         else:
             if k > 0:
                 lines += ["M5", f"G0 Z{fmt(safe)}", "G0 X0 Y0",
-                          _comment(f"MSG,Change to {tool_label(p)}; set Z0 on stock top; resume"),
-                          "M0"]
+                          _comment(f"MSG,Change to {tool_label(p)}; {zero_hint(tp)}; resume"),
+                          *_touch_off_note(tp), "M0"]
             else:
-                lines.append(_comment(f"MSG,Load {tool_label(p)}; Z0 on the stock top"))
+                hint = zero_hint(tp) if after_roughing else "Z0 on the stock top"
+                lines.append(_comment(f"MSG,Load {tool_label(p)}; {hint}"))
+                if after_roughing:
+                    lines += _touch_off_note(tp)
             lines.append(f"M3 S{fmt(p.tool.spindle_rpm)}")
             lines.append(f"G4 P{fmt(rpm_dwell_s)}")
         lines += pass_lines(p, safe, clear)
     lines += ["M5", f"G0 Z{fmt(safe)}", "G0 X0 Y0", "M30"]
     return lines
+
+
+def _touch_off_note(tp: Toolpath) -> list[str]:
+    if tp.touch_off_mm is None:
+        return []
+    return [_comment(f"roughing left the stock top {tp.touch_off_mm[2]:g} mm wide there; "
+                     "the rest lies lower")]
 
 
 def check_grbl(lines: list[str]) -> None:
@@ -243,11 +272,14 @@ def _num(value: str) -> str:
     return str(int(v)) if v == int(v) else f"{v:g}"
 
 
-def write(tp: Toolpath, out_dir: Path, title: str, split_tools: bool = False) -> list[Path]:
-    """Write relief.gcode (M0 between tools) or one relief-N-ROLE.gcode per tool.
+def write(tp: Toolpath, out_dir: Path, title: str, split_tools: bool | None = None
+          ) -> list[Path]:
+    """Write one relief-N-ROLE.gcode per tool, or relief.gcode when one tool does it all (or
+    `split_tools` is False: one file, an M0 pause between tools).
 
-    Consecutive passes with one tool (finishing along X then Y) stay together: a pause there
-    would ask the operator to change a tool that does not change, and to zero it again.
+    One file per tool is the default because GRBL cannot be re-zeroed at an M0: held there,
+    it refuses jogging and runs nothing new until resumed, so a new tool could not be touched
+    off. Consecutive passes with one tool (finishing along X then Y) stay together.
     """
     by_tool: list[list[Pass]] = []
     for p in tp.passes:
@@ -255,11 +287,13 @@ def write(tp: Toolpath, out_dir: Path, title: str, split_tools: bool = False) ->
             by_tool[-1].append(p)
         else:
             by_tool.append([p])
-    groups = by_tool if split_tools else [list(tp.passes)]
+    split = len(by_tool) > 1 if split_tools is None else split_tools
+    groups = by_tool if split else [list(tp.passes)]
     paths = []
     for k, group in enumerate(groups, 1):
-        name = "relief.gcode" if not split_tools else f"relief-{k}-{group[0].role}.gcode"
-        lines = program_lines(tp, group, title)
+        name = "relief.gcode" if len(groups) == 1 else f"relief-{k}-{group[0].role}.gcode"
+        lines = program_lines(tp, group, title,
+                              after_roughing=k > 1 and any(p.role == "rough" for p in tp.passes))
         check_grbl(lines)
         path = out_dir / name
         write_text(path, "\n".join(lines) + "\n")

@@ -38,6 +38,9 @@ class Toolpath:
     stock_mm: tuple[float, float, float]   # x, y, thickness
     safe_z_mm: float
     report: dict[str, Any] = field(default_factory=dict, compare=False)
+    # where the tool after roughing is zeroed: X, Y (work mm) of the widest patch of stock top
+    # that roughing leaves uncut, and that patch's width (mm); None without roughing
+    touch_off_mm: tuple[float, float, float] | None = None
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ program that would gouge beyond the profile's tolerance; mesh profiles (PolyJet)
 
 Settings come from the job's [gcode] table, overridden by `ctx.options["gcode"]` (same keys):
 direction (x | y | both), stepover_mm, allowance_mm, finish_tool, rough_tool, rough (bool),
-split_tools (bool: one file per tool instead of M0 pauses), simulate (bool), rapid_mm_min.
+split_tools (bool: one file per tool, the default when tools change; false: one file, M0 pauses), simulate (bool), rapid_mm_min.
 """
 
 from __future__ import annotations
@@ -187,16 +187,19 @@ def _cnc(ctx, solid: Any, opts: dict[str, Any]) -> tuple[Program, dict[str, Any]
     turn = scale.fits(relief.width_mm, relief.height_mm, prof.work_area_mm[:2]) is True
     if turn:
         relief = relief.turned()
+    relief, refined = _fine_enough(relief, cnc, s)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     tp = toolpath.plan(relief, cnc, s, prof.work_area_mm, ctx.progress)
     timings["toolpath"] = time.perf_counter() - t0
     title = getattr(getattr(ctx, "config", None), "title", None) or "relief"
     t0 = time.perf_counter()
-    files = gcode_mod.write(tp, ctx.stage_dir, title, bool(opts.get("split_tools", False)))
+    files = gcode_mod.write(tp, ctx.stage_dir, title, opts.get("split_tools"))
     timings["write"] = time.perf_counter() - t0
     section = cnc_report(tp, files, rapid)
     section["turned_90"] = turn
+    if refined:
+        section["resampled"] = refined
     if turn:
         section["origin"] = ("X0 Y0 = the lower-left corner of the relief turned 90 degrees "
                              "clockwise (the painting's top toward X+); Z0 = stock top = highest "
@@ -215,6 +218,38 @@ def _cnc(ctx, solid: Any, opts: dict[str, Any]) -> tuple[Program, dict[str, Any]
                                   file=prof.source)
     section["timings_s"] = {k: round(v, 3) for k, v in timings.items()}
     return Program("cnc", tuple(files), section, tp), {"gcode": section}
+
+
+MAX_MILL_SAMPLES = 30_000_000     # the densest heightmap the toolpath and simulation take
+
+
+def _fine_enough(relief, cnc, s: toolpath.Settings) -> tuple[Any, dict[str, Any] | None]:
+    """The relief sampled at least as finely as the finishing step-over.
+
+    Scan lines lie on the heightmap's rows, so a painting of 800 px milled 600 mm wide
+    (0.75 mm a pixel) would be finished at 0.75 mm instead of the ball's 0.3 mm: scallops six
+    times deeper, and a simulation on the same grid that cannot see them. Resampled k times
+    denser (`Relief.refined`), within `MAX_MILL_SAMPLES`.
+    """
+    stepover = s.stepover_mm if s.stepover_mm is not None else \
+        toolpath.pick_tools(cnc, s)[1].stepover_mm
+    mm = relief.mm_per_px
+    if not stepover > 0 or mm <= stepover * 1.02:
+        return relief, None
+    rows, cols = relief.z.shape
+    k = math.ceil(mm / stepover - 1e-9)
+    k = max(1, min(k, int(math.sqrt(MAX_MILL_SAMPLES / (rows * cols)))))
+    if k == 1:
+        return relief, None
+    fine = relief.refined(k)
+    note = {"from_mm_per_px": round(mm, 4), "mm_per_px": round(fine.mm_per_px, 4),
+            "why": f"the heightmap's {mm:.3g} mm pixel is coarser than the finishing "
+                   f"step-over ({stepover:g} mm): resampled {k}x, heights bilinear"}
+    if fine.mm_per_px > stepover * 1.02:
+        note["warning"] = (f"step-over {fine.mm_per_px:.3g} mm, coarser than the "
+                           f"{stepover:g} mm asked: the relief would pass {MAX_MILL_SAMPLES:,} "
+                           "samples sampled finer")
+    return fine, note
 
 
 def cnc_report(tp: Toolpath, files: list[Path], rapid: float) -> dict[str, Any]:
@@ -246,6 +281,10 @@ def cnc_report(tp: Toolpath, files: list[Path], rapid: float) -> dict[str, Any]:
         "cutting_time": hms(total),
         "rapid_mm_min": rapid,
         **({"note": tp.report} if tp.report else {}),
+        **({"touch_off": {"x_mm": tp.touch_off_mm[0], "y_mm": tp.touch_off_mm[1],
+                          "width_mm": tp.touch_off_mm[2],
+                          "why": "zero the tool after roughing here: the stock top roughing "
+                                 "left uncut"}} if tp.touch_off_mm else {}),
     }
 
 

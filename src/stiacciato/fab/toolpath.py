@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from ..errors import StiacciatoError
@@ -38,6 +39,9 @@ class Settings:
     finish_tool: str | None = None     # tool names; None: the first finish / rough tool
     rough_tool: str | None = None
     rough: bool = True             # False: finish only (soft material, shallow relief)
+
+
+MIN_TOUCH_OFF_MM = 1.0    # the narrowest patch of stock top a tool can be zeroed on
 
 
 def check_tool_names(cnc: Cnc, names: Sequence[str | None], profile: str | None = None,
@@ -106,6 +110,7 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
     tol = cnc.tolerance_mm
     passes: list[Pass] = []
     report: dict = {}
+    touch_off = None
 
     say("gcode: finishing tool compensation", 0.1)
     tip_f = compensate(work, finish, mm)
@@ -132,6 +137,7 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
                                   f"reach of tool '{rough.name}' ({rough.flute_length_mm:g} mm)")
         if r_deep > 0:
             passes.append(_rough(tip_r, work, rough, mm, settings.allowance_mm, tol))
+            touch_off = _touch_off(tip_r, rough, mm)
         else:
             report["roughing"] = "skipped: nothing to remove beyond the allowance"
 
@@ -141,8 +147,35 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
         passes.append(_finish(tip_f, work, finish, mm, stepover, d, tol / 2.0))
     tp = Toolpath(passes=tuple(passes), mm_per_px=mm, shape=(rows, cols), z_top_mm=z_top,
                   stock_mm=(round(width, 3), round(height, 3), cnc.stock_thickness_mm),
-                  safe_z_mm=cnc.safe_z_mm, report=report)
+                  safe_z_mm=cnc.safe_z_mm, report=report, touch_off_mm=touch_off)
     return tp
+
+
+def _touch_off(tip: np.ndarray, tool: Tool, mm: float) -> tuple[float, float, float] | None:
+    """The centre and width (work mm) of the widest disc of stock top that roughing leaves.
+
+    The next tool is zeroed on the stock top, and after roughing little of it is left (on
+    piazza a 1.6 mm strip): a roughing tool centred where its tip goes below Z0 takes the top
+    within its radius, so the top survives farther than a radius from every such centre (and
+    inside the stock's edges, which are no cut). None if no patch `MIN_TOUCH_OFF_MM` wide is left
+    (the top was a peak or a ridge).
+    """
+    rows, cols = tip.shape
+    cut = tip < -1e-6
+    ry = np.arange(rows, dtype=np.float32) + 0.5
+    rx = np.arange(cols, dtype=np.float32) + 0.5
+    free = np.minimum(np.minimum(ry, rows - ry)[:, None], np.minimum(rx, cols - rx)[None, :]) * mm
+    if cut.any():
+        dist = cv2.distanceTransform((~cut).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        free = np.minimum(free, dist * np.float32(mm) - np.float32(tool.diameter_mm / 2.0))
+    best = float(free.max())
+    if best < MIN_TOUCH_OFF_MM / 2:
+        return None                     # a point or a sliver: nothing to touch a tool off on
+    # of the (near) widest spots, the one nearest the middle: a strip's middle, not its corner
+    rr, cc = np.nonzero(free >= best - 0.05)
+    k = int(np.argmin((rr - rows / 2.0) ** 2 + (cc - cols / 2.0) ** 2))
+    r, c = int(rr[k]), int(cc[k])
+    return (round(c * mm, 1), round((rows - 1 - r) * mm, 1), round(2.0 * float(free[r, c]), 1))
 
 
 def _to_work(cols_px: np.ndarray, rows_px: np.ndarray, z: np.ndarray, rows: int, mm: float,

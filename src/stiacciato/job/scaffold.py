@@ -117,7 +117,7 @@ labelme = {_toml_string(labelme)}          # EITHER LabelMe polygons (created em
 # finish_tool = "T2 3 mm ball nose"      # tool names as in the profile's [[cnc.tools]]
 # rough_tool = "T1 6 mm flat end mill"
 # rough = true                  # a roughing pass first
-# split_tools = false           # one file per tool instead of M0 pauses
+# split_tools = true            # one file per tool (false: one file, M0 at tool changes)
 # simulate = true               # prove the program with a simulated cut
 # rapid_mm_min = 3000           # for time estimates
 """

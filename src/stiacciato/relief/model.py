@@ -43,3 +43,18 @@ class Relief:
         """
         return replace(self, z=np.ascontiguousarray(np.rot90(self.z, -1)),
                        labels=np.ascontiguousarray(np.rot90(self.labels, -1)))
+
+    def refined(self, k: int) -> "Relief":
+        """The same relief sampled k times denser, the part's size unchanged (the corner samples
+        stay put): heights bilinear between the old samples, as the mesh reads them, labels
+        nearest. For a mill whose step-over is finer than the heightmap's pixel."""
+        if k <= 1:
+            return self
+        from scipy.ndimage import zoom
+
+        rows, cols = self.z.shape
+        factor = (((rows - 1) * k + 1) / rows, ((cols - 1) * k + 1) / cols)
+        z = zoom(self.z, factor, order=1, grid_mode=False, mode="nearest")
+        labels = zoom(self.labels, factor, order=0, grid_mode=False, mode="nearest")
+        return replace(self, z=np.ascontiguousarray(z, dtype=np.float32),
+                       labels=np.ascontiguousarray(labels), mm_per_px=self.mm_per_px / k)

@@ -3,6 +3,7 @@ the cancel hook, the program pause."""
 
 from __future__ import annotations
 
+import re
 import threading
 import time
 from dataclasses import dataclass, field
@@ -46,6 +47,14 @@ class Pause:
     line: int                        # file line of the pause command
     message: str                     # the (MSG,…) text before it, or its nearest comment
     command: str                     # the command as sent, e.g. "M0"
+
+    @property
+    def tool_change(self) -> bool:
+        """Does the message ask for a tool change? Such a pause is never skipped unattended."""
+        return _TOOL_CHANGE.search(self.message) is not None
+
+
+_TOOL_CHANGE = re.compile(r"\btools?\b|\bchange to\b|\bload\b|\bbit\b|\bT\d+\b|\bM0*6\b", re.I)
 
 
 # Called while the machine waits at a pause: True resumes it, False stops the job safely.
