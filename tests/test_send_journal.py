@@ -104,12 +104,29 @@ def test_cnc_resume_after_a_machine_frame_retract_and_a_new_frame_once_a_move_se
 
 def test_modal_state_tracks_mm_through_unit_switches_and_ignores_settings_words(tmp_path):
     """Position in mm whatever the units were when it was set; `M201 X4000` (a printer's
-    acceleration), `$J=` jogs and moves after G80 are not moves of the program."""
-    lines = ["G20", "G0 X1 Y2 Z0.5", "G21", "M201 X4000 Y4000", "$J=G91X10F100", "G91 X5",
-             "G80", "X100", "G90"]
+    acceleration) and moves after G80 are not moves of the program; `X1 M8` is."""
+    lines = ["G20", "G0 X1 Y2 Z0.5", "G21", "M201 X4000 Y4000", "G91 X5", "X1 M8", "G80",
+             "X100", "G90"]
     st = gcode.modal_state_at(gcode.load(write(tmp_path, lines), "grbl"), len(lines))
-    assert st.pos == [pytest.approx(30.4), pytest.approx(50.8), pytest.approx(12.7)]
-    assert (st.units, st.distance, st.motion) == ("G21", "G90", "G80")
+    assert st.pos == [pytest.approx(31.4), pytest.approx(50.8), pytest.approx(12.7)]
+    assert (st.units, st.distance, st.motion, st.coolant) == ("G21", "G90", "G80", "M8")
+
+
+@pytest.mark.parametrize("after, unknown", [
+    (["$J=G91X10F100"], [0]),               # a jog moves the tool
+    (["$H"], [0, 1, 2]),                     # homing
+    (["G43.1 Z-0.2"], [2]),                  # a tool-length offset, not a move to Z-0.2
+    (["G29 P1 X5 Y5"], [0, 1]),              # Marlin probing: not a move to X5 Y5
+    (["G38.2 Z-10 F50", "Z-12"], [0, 1, 2]),  # the probe mode stays: Z-12 probes again
+])
+def test_modal_state_forgets_what_the_lines_do_not_tell(tmp_path, after, unknown):
+    lines = ["G21", "G0 X1 Y2 Z3", *after]
+    st = gcode.modal_state_at(gcode.load(write(tmp_path, lines), "grbl" if "G29" not in after[0]
+                                         else "marlin"), len(lines))
+    assert [i for i, v in enumerate(st.pos) if v is None] == unknown
+    assert [v for i, v in enumerate(st.pos) if i not in unknown] == [[1.0, 2.0, 3.0][i]
+                                                                      for i in range(3)
+                                                                      if i not in unknown]
 
 
 def test_modal_state_g92_declares_position_but_makes_restart_unsafe(tmp_path):

@@ -216,8 +216,15 @@ class ModalState:
     unsafe: str | None = None  # why a restart can't be computed, if it can't
 
     def feed_line(self, line: Line) -> None:
-        if line.text.startswith("$"):
-            return                      # settings and jogs ($J=G91X1) leave the program's modes
+        if line.text.startswith("$"):   # settings, jogs and homing leave the program's modes,
+            head = line.text[:3].upper()  # but the last two move the tool
+            if head.startswith("$H"):
+                self.pos = [None, None, None]
+            elif head == "$J=":
+                for ax, k in enumerate("XYZ"):
+                    if k in {w for w, _ in words(line.text[3:])}:
+                        self.pos[ax] = None
+            return
         ws = words(line.text)
         gs = [v for k, v in ws if k == "G"]
         ms = [v for k, v in ws if k == "M"]
@@ -237,6 +244,8 @@ class ModalState:
                 self.feed_mode = f"G{int(g)}"
             elif g in MOTION_G or g == 80.0:
                 self.motion = f"G{int(g)}"
+            elif 38.0 <= g < 39.0:
+                self.motion = f"G{g:g}"            # GRBL: bare axis words probe again
         for m in ms:
             if m in (3.0, 4.0, 5.0):
                 self.spindle = f"M{int(m)}"
@@ -285,14 +294,29 @@ class ModalState:
             return
         if any(g in (4.0, 10.0, 28.1, 30.1) for g in gs) or self.motion == "G80":
             return
-        if ms and not any(g in MOTION_G for g in gs):
+        if any(g not in _MODAL_G for g in gs):  # G43.1 Z-0.2, Marlin's G29 P1 X5 Y5: not a
+            for ax in axes:                     # move to those numbers, but the tool may
+                self.pos[ax] = None             # have gone anywhere on those axes
+            return
+        if any(m not in _MOTION_SAFE_M for m in ms) and not any(g in MOTION_G for g in gs):
             return                              # M201 X4000, M206 X10: settings, not moves
+        if self.motion.startswith("G38"):
+            for ax in axes:
+                self.pos[ax] = None             # another probe: it stops where it touches
+            return
         for ax in axes:
             v = vals["XYZ"[ax]] * mm
             cur = self.pos[ax]
             self.pos[ax] = (None if cur is None else cur + v) if self.distance == "G91" else v
         if "E" in vals and self.extruder_mode == "M82":
             self.e = vals["E"]
+
+
+# G-codes that leave axis words to the modal motion (which then moves to them), and M-codes
+# GRBL runs beside a move (`X10 Y10 M8`); an M-code outside these with axis words is a setting
+_MODAL_G = MOTION_G | {17.0, 18.0, 19.0, 20.0, 21.0, 40.0, 49.0, 54.0, 55.0, 56.0, 57.0, 58.0,
+                       59.0, 61.0, 90.0, 91.0, 93.0, 94.0}
+_MOTION_SAFE_M = {0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 7.0, 8.0, 9.0, 30.0, 56.0}
 
 
 def modal_state_at(program: Program, file_line: int) -> ModalState:
