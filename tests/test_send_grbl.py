@@ -232,6 +232,20 @@ def test_resume_after_dropped_link_runs_the_same_program(tmp_path):
     assert jr.read(path.with_name("job.nc.journal")).finished
 
 
+def test_resume_with_a_profile_plunges_at_its_slowest_plunge_feed(tmp_path):
+    """The file does not say which tool is loaded: the restart plunges at the slowest plunge
+    feed of the profile's tools (grbl-router's V bit, 200), not the first tool's (300)."""
+    lines = cnc_lines(600)
+    path = write(tmp_path, lines)
+    _, stop = run(grbl(speed=100.0, faults=Faults(vanish_after=300)), path, "grbl")
+    assert stop is not None
+    emu = grbl(speed=100.0)
+    res, stop2 = run(emu, path, "grbl", resume=True, profile="grbl-router")
+    assert stop2 is None, stop2
+    plunge = [c for c in emu.executed[:8] if c.startswith("G1Z")]
+    assert plunge and plunge[0].endswith("F200"), emu.executed[:8]
+
+
 def test_refusals(tmp_path):
     from stiacciato.errors import StiacciatoError
     path = write(tmp_path, cnc_lines(20))

@@ -156,6 +156,14 @@ def test_printer_resume_needs_the_flag_and_never_homes(tmp_path):
     with pytest.raises(StiacciatoError, match="printer restarted when the port opened"):
         send_file(path, emu_reset.port, "marlin", resume=True, printer_resume=True)
     assert not any(b"G1" in ln for ln in bytes(emu_reset.received).split(b"\n"))
+    # and for good: the retry would open the port without the reset, on a lost position
+    with pytest.raises(StiacciatoError, match="lost its position: this print cannot be resumed"):
+        send_file(path, marlin(reset_on_open=False).port, "marlin", resume=True,
+                  printer_resume=True)
+    # a board that kept power and position (the first resume attempt never happened)
+    lines_journal = path.with_name("p.gcode.journal")
+    kept = [ln for ln in lines_journal.read_text().splitlines() if "position_lost" not in ln]
+    lines_journal.write_text("\n".join(kept) + "\n")
     emu2 = marlin(reset_on_open=False)
     res2, stop2 = run(emu2, path, "marlin", resume=True, printer_resume=True)
     assert stop2 is None, stop2
@@ -168,5 +176,6 @@ def test_printer_resume_needs_the_flag_and_never_homes(tmp_path):
     # off the part before the heating waits and before the fan
     lift = pre.index("G1 Z2 F600")
     assert lift < pre.index("M190 S60") and lift < pre.index("M109 S200")
+    assert pre.index("M109 S180") < lift          # softened first, as Marlin's recovery does
     assert all(lift < i for i, p in enumerate(pre) if p.startswith("M106"))
     assert any("printer" in w for w in res2.warnings)

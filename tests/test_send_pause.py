@@ -134,7 +134,8 @@ def test_marlin_pauses_at_m0_until_the_callback_returns_then_sends_m108(tmp_path
     op = _Operator(emu)
     res, stop = run(emu, path, "marlin", on_pause=op)
     assert stop is None, stop
-    assert op.pauses == [Pause(line=m0, message="Swap to the red filament", command="M0 Swap")]
+    assert op.pauses == [Pause(line=m0, message="Swap to the red filament", command="M0 Swap",
+                               protocol="marlin")]
     seen = op.seen[0]
     cmds = [c for c in seen["executed"] if not c.startswith("M110")]
     assert cmds == expected(lines[: m0 - 1], "marlin")         # the M0 itself still waiting

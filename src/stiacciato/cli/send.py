@@ -75,7 +75,7 @@ class _Prompt:
     def __call__(self, pause: Pause) -> bool:
         with self.display.suspended():
             _say_pause(pause)
-            if pause.tool_change:
+            if pause.tool_change and pause.protocol == "grbl":
                 click.echo("stiacciato: GRBL cannot jog or zero while held here: to zero the new "
                            "tool, Ctrl-C (the machine goes idle), zero it, then `send --resume` "
                            "goes on from this pause", err=True)

@@ -47,6 +47,7 @@ class Pause:
     line: int                        # file line of the pause command
     message: str                     # the (MSG,…) text before it, or its nearest comment
     command: str                     # the command as sent, e.g. "M0"
+    protocol: str = "grbl"           # whose pause: GRBL holds (no jogging), Marlin waits
 
     @property
     def tool_change(self) -> bool:
@@ -144,7 +145,7 @@ class Streamer:
         if self.journal:
             self.journal.set_complete(self._complete)
         pause = Pause(line.number, self.program.pauses.get(line.number, "program pause"),
-                      line.text)
+                      line.text, self.protocol)
         self.messages.append(f"pause at line {pause.line}: {pause.message}")
         if self.journal:
             self.journal.event("pause", line=pause.line, message=pause.message)

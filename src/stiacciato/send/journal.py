@@ -118,6 +118,7 @@ class JournalState:
     stop_reason: str | None = None
     stop_line: int | None = None
     runs: int = 0
+    position_lost: bool = False  # a resume found the machine restarted: no resume is safe
     records: list[dict[str, Any]] = field(default_factory=list, repr=False)
 
 
@@ -145,11 +146,15 @@ def read(path: str | Path) -> JournalState:
             st.finished = False
             st.stop_reason = st.stop_line = None
             base = int(rec.get("resume_from") or 0)
+            if not base:
+                st.position_lost = False        # sent again from the start: a new job
             st.complete = st.acked = base
         elif kind == "ack":
             if "last" in rec:
                 st.acked = int(rec["last"])
             st.complete = max(st.complete, int(rec.get("complete", 0)))
+        elif kind == "position_lost":
+            st.position_lost = True
         elif kind in ("stop", "done", "cancel", "lost"):
             st.acked = int(rec.get("acked", st.acked))
             st.complete = int(rec.get("complete", st.complete))  # the final word, may be lower

@@ -13,6 +13,7 @@ from ..errors import StiacciatoError
 from .gcode import Line, ModalState, Program, modal_state_at
 
 SPINUP_S = 3.0
+SOFTEN_C = 180.0             # a print resume lifts the nozzle once it is this warm
 SLOW_PLUNGE_MM_MIN = 100.0   # the restart plunge when no profile gives the tool's
 
 
@@ -71,13 +72,15 @@ def printer_preamble(program: Program, after_line: int, lift_mm: float = 2.0) ->
     if x is None or y is None or z is None:
         raise StiacciatoError("cannot resume the print: the nozzle position at this line is not "
                               "known from the file", file=program.path, line=after_line)
-    # heaters on, then off the part at once (not minutes of heating with the nozzle in it),
-    # then wait for them, restore modes and fan, travel back and lower
+    # heaters on; the nozzle only warm enough to let go of the plastic it sits in (as Marlin's
+    # power-loss recovery does: a cold one fused to the top layer would tear it), then off the
+    # part, not minutes of full heating with the nozzle in it; then the waits, modes and fan,
+    # back and down
     out = []
     if st.bed:
         out.append(f"M140 S{_fmt(st.bed)}")
     if st.hotend:
-        out.append(f"M104 S{_fmt(st.hotend)}")
+        out += [f"M104 S{_fmt(st.hotend)}", f"M109 S{_fmt(min(st.hotend, SOFTEN_C))}"]
     out += ["G91", f"G1 Z{_fmt(lift_mm)} F600", "G90"]
     if st.bed:
         out.append(f"M190 S{_fmt(st.bed)}")

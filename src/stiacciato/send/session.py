@@ -96,6 +96,9 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
                                   "resuming would skip the wrong lines", file=program.path)
         if state.protocol and state.protocol != protocol:
             raise StiacciatoError(f"the journal is for a {state.protocol} job, not {protocol}")
+        if state.position_lost:
+            raise StiacciatoError("the printer restarted during an earlier resume and lost its "
+                                  "position: this print cannot be resumed", file=jpath)
         if state.finished:
             raise StiacciatoError("the journal says this job completed; nothing to resume",
                                   file=jpath)
@@ -141,11 +144,18 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
         streamer.warnings.extend(warnings)
         streamer.handshake()
         if resume and floor > 0 and getattr(streamer, "rebooted", False):
+            # for good: a second try would open the port without the reset and go on from a
+            # position the board no longer has
+            if jpath is not None:
+                lost = _journal.Journal(jpath)
+                lost.event("position_lost", reason="the printer restarted when the port opened")
+                lost.close()
             raise StiacciatoError(
                 "cannot resume the print: the printer restarted when the port opened (most "
                 "boards reset then), so it has lost its position, and homing would crash the "
-                "nozzle into the part; stop the board resetting on open (e.g. `stty -F PORT "
-                "-hupcl` while it is up) and resume again", file=program.path)
+                "nozzle into the part; this print cannot be resumed. For the next one, open the "
+                "port without the reset (--no-dtr, or `stty -F PORT -hupcl` while the board is "
+                "up)", file=program.path)
         checked = False
         if check and protocol == "grbl":
             streamer.check()
