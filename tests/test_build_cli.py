@@ -41,7 +41,10 @@ def test_build_send_streams_the_program_to_the_emulator(tmp_path):
     out = root / "out"
     assert (out / "relief-1-rough.gcode.journal").is_file()
     assert not (out / "relief-2-finish.gcode.journal").exists()
-    assert "next: load the tool that relief-2-finish.gcode names, zero Z on the" in r.output
+    assert "next: load the tool that relief-2-finish.gcode names, set " in r.output
+    msg = next(ln for ln in (out / "relief-2-finish.gcode").read_text().splitlines()
+               if ln.startswith("(MSG,"))
+    assert f"set {msg[:-1].split('; ', 1)[1]}" in r.output      # the file's own instruction
     assert (f"`stiacciato send {out / 'relief-2-finish.gcode'} --port sim://grbl?speed=2000 "
             "--profile grbl-router`") in r.output
     # asked for one file: the tool change is an M0, which a dry run resumes by itself

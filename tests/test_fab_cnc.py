@@ -250,12 +250,17 @@ def test_gcode_command_end_to_end(tmp_path, profile):
         for f in rep["files"]:
             assert_grbl((out / f).read_text())
         t = rep["touch_off"]
-        assert f"zero Z on the uncut stock top at X{t['x_mm']:g} Y{t['y_mm']:g}" in result.output
+        assert f"after roughing, set Z0 on the uncut top at X{t['x_mm']:g} Y{t['y_mm']:g}" in \
+            result.output
         again = CliRunner().invoke(main, ["gcode", str(REPO / "jobs" / "piazza"), "--out",
                                           str(out), "--profile", profile, "--one-file"])
         assert again.exit_code == 0, again.output       # and the split files are gone
         assert sorted(f.name for f in out.glob("*.gcode")) == ["relief.gcode"]
         assert "\nM0\n" in (out / "relief.gcode").read_text()
+        forced = CliRunner().invoke(main, ["gcode", str(REPO / "jobs" / "piazza"), "--out",
+                                           str(out), "--profile", profile, "--force"])
+        assert forced.exit_code == 0, forced.output     # --force drops the old file too
+        assert sorted(f.name for f in out.glob("*.gcode")) == rep["files"]
     else:
         assert (out / "relief.gcode").is_file()
         assert rep["layers"] == rep["expected_layers"] and rep["print_time_s"] > 0
@@ -319,6 +324,10 @@ def test_without_roughing_the_finishing_tool_may_not_cut_deeper_than_its_step_do
         toolpath.plan(deep, cnc(tool("ball", 3.0)), toolpath.Settings())
     tp = toolpath.plan(deep, cnc(tool("ball", 3.0, stepdown_mm=50.0)), toolpath.Settings(rough=False))
     assert [p.role for p in tp.passes] == ["finish"]
+    # after roughing, the allowance is what the finish cuts in one pass
+    with pytest.raises(StiacciatoError, match=r"allowance \(4 mm\) is more than the finishing "
+                                              r"tool 'ball3' may cut in one pass"):
+        toolpath.plan(deep, cnc(), toolpath.Settings(allowance_mm=4.0))
 
 
 def test_a_coarse_heightmap_is_resampled_to_the_finishing_step_over(tmp_path):

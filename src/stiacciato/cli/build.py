@@ -105,10 +105,12 @@ def _send(result: pipeline.BuildResult, port: str, profile: str | None,
     if len(files) > 1:
         # one file per tool: the operator changes and zeroes the tool between them, with the
         # machine idle (GRBL cannot be jogged or zeroed while held at an M0)
-        t = result.report.get("gcode", {}).get("touch_off")
-        where = (f"zero Z on the stock top roughing left at X{t['x_mm']:g} Y{t['y_mm']:g} "
-                 f"({t['width_mm']:g} mm wide)") if t else "zero Z on the stock top"
+        g = result.report.get("gcode", {})
+        where = g.get("zero_after_roughing", "Z0 on the stock top")   # as the file's message
+        t = g.get("touch_off")
+        if t:
+            where += f" ({t['width_mm']:g} mm wide there)"
         for f in files[1:]:
-            click.echo(f"next: load the tool that {f} names, {where}, then run "
+            click.echo(f"next: load the tool that {f} names, set {where}, then run "
                        f"`stiacciato send {result.out_dir / f} --port {port}"
                        + (f" --profile {name}" if name else "") + "`")

@@ -56,10 +56,10 @@ def command(job: Path, out: Path | None, profile: str | None, direction: str | N
             click.echo(f"  {fine['why']} (now {fine['mm_per_px']:g} mm a sample)")
             if "warning" in fine:
                 click.echo(f"  warning: {fine['warning']}")
-        t = g.get("touch_off")
-        if t:
-            click.echo(f"  after roughing, zero Z on the uncut stock top at X{t['x_mm']:g} "
-                       f"Y{t['y_mm']:g} ({t['width_mm']:g} mm wide there)")
+        if "zero_after_roughing" in g:
+            t = g.get("touch_off")
+            click.echo(f"  after roughing, set {g['zero_after_roughing']}"
+                       + (f" ({t['width_mm']:g} mm wide there)" if t else ""))
         sim = g.get("simulation")
         if sim:
             click.echo(f"  simulated cut: gouge {sim['max_gouge_mm']:.3f} mm "

@@ -219,11 +219,11 @@ def program_lines(tp: Toolpath, passes: Iterable[Pass], title: str, rpm_dwell_s:
         else:
             if k > 0:
                 lines += ["M5", f"G0 Z{fmt(safe)}", "G0 X0 Y0",
-                          _comment(f"MSG,Change to {tool_label(p)}; {zero_hint(tp)}; resume"),
+                          _message("Change to", tool_label(p), f"{zero_hint(tp)}; resume"),
                           *_touch_off_note(tp), "M0"]
             else:
                 hint = zero_hint(tp) if after_roughing else "Z0 on the stock top"
-                lines.append(_comment(f"MSG,Load {tool_label(p)}; {hint}"))
+                lines.append(_message("Load", tool_label(p), hint))
                 if after_roughing:
                     lines += _touch_off_note(tp)
             lines.append(f"M3 S{fmt(p.tool.spindle_rpm)}")
@@ -231,6 +231,17 @@ def program_lines(tp: Toolpath, passes: Iterable[Pass], title: str, rpm_dwell_s:
         lines += pass_lines(p, safe, clear)
     lines += ["M5", f"G0 Z{fmt(safe)}", "G0 X0 Y0", "M30"]
     return lines
+
+
+def _message(lead: str, name: str, tail: str) -> str:
+    """A `(MSG,…)` whose instruction always fits GRBL's line: only the tool's name is shortened
+    (a cut coordinate, `Y4` for `Y40.2`, would send the operator to the wrong place)."""
+    room = MAX_LINE - len(f"(MSG,{lead} ; {tail})")
+    if len(name) > room:
+        name = name[: max(room - 1, 1)].rstrip() + "~"
+    text = _comment(f"MSG,{lead} {name}; {tail}")
+    assert text.endswith(f"{tail})"), text      # the tail is ours and short: never cut
+    return text
 
 
 def _touch_off_note(tp: Toolpath) -> list[str]:

@@ -88,11 +88,17 @@ def _check_tools(ctx, merged: dict[str, Any], where: Path | None) -> None:
                                   prof.name, where)
 
 
+# What the stage writes from the same inputs changed (one file per tool, the touch-off message,
+# the step-down refusal, resampling): a program built before must be rebuilt, not kept as up to
+# date and sent. Raise it whenever the same inputs would give other G-code.
+FORMAT = 2
+
+
 def fingerprint(ctx) -> dict[str, Any]:
-    """The profile (and its slicer config), the [gcode] table and the gcode options."""
+    """The profile (and its slicer config), the [gcode] table, the gcode options, FORMAT."""
     prof = ctx.profile
     cfg = prof.fdm.slicer_config if prof.fdm is not None else None
-    return {"profile": prof.values, "kind": prof.kind,
+    return {"format": FORMAT, "profile": prof.values, "kind": prof.kind,
             "slicer_config": file_digest(cfg) if cfg is not None else None,
             "settings": settings(ctx)}
 
@@ -281,6 +287,8 @@ def cnc_report(tp: Toolpath, files: list[Path], rapid: float) -> dict[str, Any]:
         "cutting_time": hms(total),
         "rapid_mm_min": rapid,
         **({"note": tp.report} if tp.report else {}),
+        **({"zero_after_roughing": gcode_mod.zero_hint(tp)}
+           if any(p.role == "rough" for p in tp.passes) else {}),
         **({"touch_off": {"x_mm": tp.touch_off_mm[0], "y_mm": tp.touch_off_mm[1],
                           "width_mm": tp.touch_off_mm[2],
                           "why": "zero the tool after roughing here: the stock top roughing "

@@ -119,13 +119,7 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
         raise StiacciatoError(f"the relief needs a cut {deepest:.2f} mm deep, beyond the reach "
                               f"of tool '{finish.name}' ({finish.flute_length_mm:g} mm flutes)")
 
-    if rough is None and deepest > finish.stepdown_mm + 1e-6:
-        why = "with roughing off," if not settings.rough else "the profile has no roughing tool, so"
-        raise StiacciatoError(
-            f"{why} the finishing tool '{finish.name}' would cut {deepest:.2f} mm deep into "
-            f"uncut stock in one pass, more than its step-down ({finish.stepdown_mm:g} mm): "
-            "rough first (drop --no-rough / rough = false, or give the profile a role = "
-            "\"rough\" flat end mill), or make the relief shallower")
+    _check_engagement(deepest, rough, finish, settings)
     if rough is not None and rough.shape != "flat":
         raise StiacciatoError(f"roughing tool '{rough.name}' must be a flat end mill")
     if rough is not None:
@@ -151,20 +145,40 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
     return tp
 
 
+def _check_engagement(deepest: float, rough: Tool | None, finish: Tool, s: Settings) -> None:
+    """The finishing tool never cuts deeper into stock than its step-down in one pass: all of
+    the relief's depth without roughing, the allowance after it (`--no-rough` on piazza had the
+    3 mm ball slot 7.8 mm deep at full feed)."""
+    limit = finish.stepdown_mm + 1e-6
+    if rough is None and deepest > limit:
+        why = "with roughing off," if not s.rough else "the profile has no roughing tool, so"
+        raise StiacciatoError(
+            f"{why} the finishing tool '{finish.name}' would cut {deepest:.2f} mm deep into "
+            f"uncut stock in one pass, more than its step-down ({finish.stepdown_mm:g} mm): "
+            "rough first (drop --no-rough / rough = false, or give the profile a role = "
+            "\"rough\" flat end mill), or make the relief shallower")
+    if rough is not None and s.allowance_mm > limit and deepest > limit:
+        raise StiacciatoError(
+            f"the allowance ({s.allowance_mm:g} mm) is more than the finishing tool "
+            f"'{finish.name}' may cut in one pass (its step-down, {finish.stepdown_mm:g} mm): "
+            "leave less for the finish (--allowance / allowance_mm)")
+
+
 def _touch_off(tip: np.ndarray, tool: Tool, mm: float) -> tuple[float, float, float] | None:
     """The centre and width (work mm) of the widest disc of stock top that roughing leaves.
 
     The next tool is zeroed on the stock top, and after roughing little of it is left (on
-    piazza a 1.6 mm strip): a roughing tool centred where its tip goes below Z0 takes the top
+    piazza a 1.5 mm strip): a roughing tool centred where its tip goes below Z0 takes the top
     within its radius, so the top survives farther than a radius from every such centre (and
     inside the stock's edges, which are no cut). None if no patch `MIN_TOUCH_OFF_MM` wide is left
     (the top was a peak or a ridge).
     """
     rows, cols = tip.shape
     cut = tip < -1e-6
-    ry = np.arange(rows, dtype=np.float32) + 0.5
-    rx = np.arange(cols, dtype=np.float32) + 0.5
-    free = np.minimum(np.minimum(ry, rows - ry)[:, None], np.minimum(rx, cols - rx)[None, :]) * mm
+    ry = np.arange(rows, dtype=np.float32)          # the stock's edges pass through the outer
+    rx = np.arange(cols, dtype=np.float32)          # samples (x = 0 at column 0)
+    free = np.minimum(np.minimum(ry, rows - 1 - ry)[:, None],
+                      np.minimum(rx, cols - 1 - rx)[None, :]) * np.float32(mm)
     if cut.any():
         dist = cv2.distanceTransform((~cut).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
         free = np.minimum(free, dist * np.float32(mm) - np.float32(tool.diameter_mm / 2.0))
