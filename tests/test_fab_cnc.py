@@ -346,3 +346,20 @@ def test_a_coarse_heightmap_is_resampled_to_the_finishing_step_over(tmp_path):
     fine = stage.run(fake_ctx(tmp_path / "fine", "grbl-router"),
                      SimpleNamespace(relief=dome_and_box(mm=0.2)))[1]["gcode"]
     assert "resampled" not in fine                        # already finer than the step-over
+
+
+def test_a_long_tool_name_never_cuts_the_coordinates_off_the_message(tmp_path):
+    """GRBL's 79 characters: the name was cut, then the coordinates with it (Y4 for Y40.2)."""
+    z = np.full((150, 200), 3.0, np.float32)
+    z[40:90, 120:170] += 4.0
+    long_ball = tool("ball", 3.0, name="T2 3 mm ball nose, 2 flute carbide, upcut, long reach")
+    tp = toolpath.plan(relief(z, 0.2, 3.0), cnc(tool("flat", 6.0), long_ball))
+    x, y, _ = tp.touch_off_mm
+    for split in (True, False):
+        files = gcode.write(tp, tmp_path / str(split), "plateau", split_tools=split)
+        msgs = [ln for f in files for ln in f.read_text().splitlines() if ln.startswith("(MSG,")]
+        after = [m for m in msgs if "uncut top" in m]
+        assert after and all(len(m) <= 79 for m in msgs)
+        assert all(m.endswith(f"at X{x:g} Y{y:g})") or m.endswith(f"at X{x:g} Y{y:g}; resume)")
+                   for m in after), after
+        assert all("~" in m for m in after)                  # the name is what got shortened
