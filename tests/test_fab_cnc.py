@@ -160,6 +160,11 @@ def test_stage_writes_gcode_simulation_image_and_report(tmp_path):
     assert (ctx.stage_dir / "cnc-sim.png").is_file()
     assert g["simulation"]["max_gouge_mm"] <= 0.05
     assert [p["role"] for p in g["passes"]] == ["rough", "finish", "finish"]
+    # beside the box's walls the 6 mm flat leaves a strip the ball then takes in one pass
+    cuts = g["simulation"]["cuts"]
+    assert cuts[1]["role"] == "finish" and cuts[1]["removed_mm"] > 2.0
+    assert any("cuts up to" in w and "where the roughing tool could not reach" in w
+               for w in g["warnings"])
     assert g["cutting_time_s"] > 0 and g["lines"] > 100
     with pytest.raises(StiacciatoError, match="no G-code built yet"):
         stage.load(ctx)

@@ -67,8 +67,12 @@ def simulate(relief: Relief, tp: Toolpath, tolerance_mm: float) -> Simulation:
     target = np.asarray(relief.z, dtype=np.float32) - np.float32(tp.z_top_mm)   # work frame
     machined = np.zeros(shape, dtype=np.float32)                                # stock top
     finish = None
+    cuts = []       # per pass: the thickest layer it takes off anywhere (one level: its depth of cut)
     for p in tp.passes:
         swept = sweep(tip_field(tp, p.runs, shape), p.tool, mm)
+        cuts.append({"tool": p.tool.name, "role": p.role, "direction": p.direction,
+                     "removed_mm": round(float(max(0.0, (machined - swept).max())), 3),
+                     "stepdown_mm": p.tool.stepdown_mm})
         np.minimum(machined, swept, out=machined)
         if p.role == "finish":
             finish = p.tool
@@ -81,6 +85,7 @@ def simulate(relief: Relief, tp: Toolpath, tolerance_mm: float) -> Simulation:
         "rms_deviation_mm": round(float(np.sqrt(np.mean(dev.astype(np.float64) ** 2))), 4),
         "within_0.1mm_share": round(float(np.mean(np.abs(dev) <= NEAR_MM)), 4),
         "max_material_left_mm": round(float(max(0.0, dev.max())), 4),
+        "cuts": cuts,
     }
     if finish is not None:
         # What no path of this tool could remove: the opening of the target by the tool.

@@ -217,6 +217,14 @@ def _cnc(ctx, solid: Any, opts: dict[str, Any]) -> tuple[Program, dict[str, Any]
         sim_mod.write_png(ctx.stage_dir / SIM_IMAGE, sim, tp.mm_per_px)
         timings["simulate"] = time.perf_counter() - t0
         section["simulation"] = {**sim.report, "image": SIM_IMAGE}
+        heavy = [c for c in sim.report["cuts"]
+                 if c["role"] == "finish" and c["removed_mm"] > c["stepdown_mm"] + cnc.tolerance_mm]
+        if heavy:   # rest machining: where the roughing tool could not reach (inner corners)
+            c = max(heavy, key=lambda c: c["removed_mm"])
+            section.setdefault("warnings", []).append(
+                f"the finish with {c['tool']} cuts up to {c['removed_mm']:g} mm deep in one pass "
+                f"(its step-down is {c['stepdown_mm']:g} mm) where the roughing tool could not "
+                "reach, beside walls and in narrow gaps: watch the first minutes, or feed slower")
         if not sim.report["gouges_within_tolerance"]:
             raise StiacciatoError(f"the simulated cut gouges {sim.report['max_gouge_mm']:.3f} mm "
                                   f"into the relief, beyond the tolerance "
