@@ -368,3 +368,12 @@ def test_a_long_tool_name_never_cuts_the_coordinates_off_the_message(tmp_path):
         assert all(m.endswith(f"at X{x:g} Y{y:g})") or m.endswith(f"at X{x:g} Y{y:g}; resume)")
                    for m in after), after
         assert all("~" in m for m in after)                  # the name is what got shortened
+
+
+def test_the_profile_s_spin_up_time_is_the_dwell_after_each_spindle_start(tmp_path):
+    """A VFD spindle takes 5-10 s to reach speed; the dwell is the profile's `cnc.spinup_s`."""
+    tp = toolpath.plan(dome_and_box(), cnc())
+    for f in gcode.write(tp, tmp_path, "dome", spinup_s=8.0):
+        text = f.read_text()
+        assert "\nG4 P8\n" in text and "G4 P3" not in text
+    assert profiles.load("grbl-router").cnc.spinup_s == 3.0

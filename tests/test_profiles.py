@@ -40,6 +40,20 @@ def test_fdm_tactile_minimum_spans_two_layers(tmp_path: Path):
     assert profiles.load(path).tactile_min_mm == pytest.approx(0.6)
 
 
+CNC = ('kind = "cnc"\nwork_area_mm = [600, 400, 80]\n[cnc]\nsafe_z_mm = 5\n'
+       'stock_thickness_mm = 20\n{extra}[[cnc.tools]]\nname = "T1"\nshape = "flat"\n'
+       'diameter_mm = 6\nflute_length_mm = 22\nstepover_mm = 2.4\nfeed_mm_min = 1200\n'
+       'spindle_rpm = 18000\n{tool}')
+
+
+def _cnc_tool_defaults(text: str) -> str:
+    """The CNC text with the tool keys a case does not set."""
+    for key, value in (("stepdown_mm", "2"), ("plunge_mm_min", "300")):
+        if f"{key} =" not in text:
+            text += f"{key} = {value}\n"
+    return text
+
+
 @pytest.mark.parametrize("text, words", [
     ('kind = "fdm"\nwork_area_mm = [200, 200, 200]\ncolour = "red"\n'
      '[fdm]\nnozzle_mm = 0.4\nlayer_height_mm = 0.2\n', "unknown key 'colour'"),
@@ -52,10 +66,13 @@ def test_fdm_tactile_minimum_spans_two_layers(tmp_path: Path):
      'layer_height_mm = 0.2\nmargin_mm = -1\n', "fdm.margin_mm' must be a number from 0"),
     ('kind = "fdm"\nwork_area_mm = [200, 200, 200]\n[fdm]\nnozzle_mm = 0.4\n'
      'layer_height_mm = 0.2\nmargin_mm = 50\n', "a quarter of the bed's smaller side, not 50"),
+    (CNC.format(extra="spinup_s = -3\n", tool=""), "cnc.spinup_s' must be a positive number"),
+    (CNC.format(extra="", tool="stepdown_mm = 30\n"), "stepdown_mm \\(30\\) is deeper than the flutes"),
+    (CNC.format(extra="", tool="plunge_mm_min = 5000\n"), "faster than the cutting feed"),
 ])
 def test_bad_profiles_are_refused(tmp_path: Path, text: str, words: str):
     path = tmp_path / "bad.toml"
-    path.write_text(text)
+    path.write_text(_cnc_tool_defaults(text) if text.startswith('kind = "cnc"') else text)
     with pytest.raises(StiacciatoError, match=words) as err:
         profiles.load(path)
     assert "bad.toml" in str(err.value)

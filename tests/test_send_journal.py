@@ -144,3 +144,9 @@ def test_cnc_resume_plunges_slowly_not_at_the_last_cutting_feed(tmp_path):
                                        "G1 X9 Z-3 F1500", "G1 X12"]), "grbl")
     assert "G1Z-3F100" in [ln.text for ln in resume.cnc_preamble(prog, 5, 5.0)]
     assert "G1Z-3F250" in [ln.text for ln in resume.cnc_preamble(prog, 5, 5.0, 250.0)]
+
+
+def test_cnc_resume_waits_the_profile_s_spin_up(tmp_path):
+    prog = gcode.load(write(tmp_path, ["G21", "M3 S12000", "G0 Z1", "G0 X1 Y1", "G1 Z-1 F100",
+                                       "G1 X5"]), "grbl")
+    assert "G4P8" in [ln.text for ln in resume.cnc_preamble(prog, 5, 5.0, spinup_s=8.0)]

@@ -55,6 +55,7 @@ class Cnc:
     stock_thickness_mm: float
     tools: tuple[Tool, ...]
     tolerance_mm: float = 0.05  # path simplification and the simulated cut's gouge limit
+    spinup_s: float = 3.0       # dwell after M3 for the spindle to reach speed (a VFD: 5-10 s)
 
 
 @dataclass(frozen=True)
@@ -99,7 +100,7 @@ _TOP_KEYS = {"name", "kind", "description", "work_area_mm", "min_relief_mm", "ma
              "fdm", "cnc", "serial"}
 _FDM_KEYS = {"nozzle_mm", "layer_height_mm", "slicer_config", "bed_origin_mm", "slicer_path",
              "margin_mm"}
-_CNC_KEYS = {"safe_z_mm", "stock_thickness_mm", "tools", "tolerance_mm"}
+_CNC_KEYS = {"safe_z_mm", "stock_thickness_mm", "tools", "tolerance_mm", "spinup_s"}
 _TOOL_KEYS = {"name", "shape", "diameter_mm", "angle_deg", "flute_length_mm", "stepdown_mm",
               "stepover_mm", "feed_mm_min", "plunge_mm_min", "spindle_rpm", "role"}
 _SERIAL_KEYS = {"protocol", "baud", "rx_buffer", "dtr"}
@@ -188,6 +189,7 @@ def parse(data: dict[str, Any], path: Path) -> Profile:
             stock_thickness_mm=stock,
             tools=tuple(tools),
             tolerance_mm=_pos(t.get("tolerance_mm", 0.05), "cnc.tolerance_mm", fail),
+            spinup_s=_pos(t.get("spinup_s", 3.0), "cnc.spinup_s", fail),
         )
     if "serial" in data:
         t = data["serial"]
@@ -237,6 +239,12 @@ def _tool(t: Any, i: int, fail) -> Tool:
     for key in ("diameter_mm", "flute_length_mm", "stepdown_mm", "stepover_mm", "feed_mm_min",
                 "plunge_mm_min", "spindle_rpm"):
         vals[key] = float(_pos(_get(t, key, (int, float), fail), f"{where}.{key}", fail))
+    if vals["stepdown_mm"] > vals["flute_length_mm"]:
+        raise fail(f"{where}.stepdown_mm ({vals['stepdown_mm']:g}) is deeper than the flutes "
+                   f"({vals['flute_length_mm']:g} mm): the shank would rub")
+    if vals["plunge_mm_min"] > vals["feed_mm_min"]:
+        raise fail(f"{where}.plunge_mm_min ({vals['plunge_mm_min']:g}) is faster than the cutting "
+                   f"feed ({vals['feed_mm_min']:g}): a plunge is the heaviest cut, not the lightest")
     return Tool(name=str(t.get("name", f"T{i + 1}")), shape=shape, angle_deg=angle, role=role, **vals)
 
 

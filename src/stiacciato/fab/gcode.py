@@ -283,8 +283,8 @@ def _num(value: str) -> str:
     return str(int(v)) if v == int(v) else f"{v:g}"
 
 
-def write(tp: Toolpath, out_dir: Path, title: str, split_tools: bool | None = None
-          ) -> list[Path]:
+def write(tp: Toolpath, out_dir: Path, title: str, split_tools: bool | None = None,
+          spinup_s: float = 3.0) -> list[Path]:
     """Write one relief-N-ROLE.gcode per tool, or relief.gcode when one tool does it all (or
     `split_tools` is False: one file, an M0 pause between tools).
 
@@ -303,7 +303,7 @@ def write(tp: Toolpath, out_dir: Path, title: str, split_tools: bool | None = No
     paths = []
     for k, group in enumerate(groups, 1):
         name = "relief.gcode" if len(groups) == 1 else f"relief-{k}-{group[0].role}.gcode"
-        lines = program_lines(tp, group, title,
+        lines = program_lines(tp, group, title, spinup_s,
                               after_roughing=k > 1 and any(p.role == "rough" for p in tp.passes))
         check_grbl(lines)
         path = out_dir / name

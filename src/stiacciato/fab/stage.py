@@ -200,7 +200,7 @@ def _cnc(ctx, solid: Any, opts: dict[str, Any]) -> tuple[Program, dict[str, Any]
     timings["toolpath"] = time.perf_counter() - t0
     title = getattr(getattr(ctx, "config", None), "title", None) or "relief"
     t0 = time.perf_counter()
-    files = gcode_mod.write(tp, ctx.stage_dir, title, opts.get("split_tools"))
+    files = gcode_mod.write(tp, ctx.stage_dir, title, opts.get("split_tools"), cnc.spinup_s)
     timings["write"] = time.perf_counter() - t0
     section = cnc_report(tp, files, rapid)
     section["turned_90"] = turn

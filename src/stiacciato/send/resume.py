@@ -22,7 +22,7 @@ def _fmt(v: float) -> str:
 
 
 def cnc_preamble(program: Program, after_line: int, safe_z_mm: float,
-                 plunge_mm_min: float | None = None) -> list[Line]:
+                 plunge_mm_min: float | None = None, spinup_s: float = SPINUP_S) -> list[Line]:
     """GRBL restart moves to continue after file line `after_line` (lines numbered 0)."""
     st = modal_state_at(program, after_line)
     if st.unsafe:
@@ -38,7 +38,7 @@ def cnc_preamble(program: Program, after_line: int, safe_z_mm: float,
     out = [f"{st.units}G90{st.wcs}{st.plane}{st.feed_mode}", f"G0Z{_fmt(safe)}"]
     if st.spindle in ("M3", "M4"):
         s = f"S{_fmt(st.spindle_speed)}" if st.spindle_speed is not None else ""
-        out += [f"{st.spindle}{s}", f"G4P{_fmt(SPINUP_S)}"]
+        out += [f"{st.spindle}{s}", f"G4P{_fmt(spinup_s)}"]
     if st.coolant in ("M7", "M8"):
         out.append(st.coolant)
     if x is not None and y is not None:

@@ -115,7 +115,10 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
             # the slowest plunge feed of them all (the last cutting feed may be a fast one)
             plunge = min((t.plunge_mm_min for t in prof.cnc.tools), default=None) \
                 if prof is not None and prof.cnc is not None else None
-            pre = _resume.cnc_preamble(program, floor, safe_z_mm, plunge) if floor > 0 else []
+            spinup = prof.cnc.spinup_s if prof is not None and prof.cnc is not None else \
+                _resume.SPINUP_S
+            pre = _resume.cnc_preamble(program, floor, safe_z_mm, plunge, spinup) \
+                if floor > 0 else []
         items = pre + program.lines[program.index_after(floor):]
     due = sorted(n for n in program.pauses if n > floor)
     if due and on_pause is None:
