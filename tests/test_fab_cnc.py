@@ -81,7 +81,7 @@ def test_one_file_per_tool_by_default_the_second_zeroed_where_roughing_left_the_
     for f in files:
         assert_grbl(f.read_text())
         assert "\nM0\n" not in f.read_text()
-    x, y, width = tp.touch_off_mm
+    x, y, width, z0 = tp.touch_off_mm
     assert (x, y) == pytest.approx((29.0, 17.0), abs=0.3) and width == pytest.approx(10, abs=0.3)
     assert f"(MSG,Load ball3 3 mm ball; Z0 on the uncut top at X{x:g} Y{y:g})" in \
         files[1].read_text() and "Z0 on the stock top)" in files[0].read_text()
@@ -91,11 +91,30 @@ def test_one_file_per_tool_by_default_the_second_zeroed_where_roughing_left_the_
     below = pts[pts[:, 2] < -1e-6]
     reach = np.hypot(below[:, 0] - x, below[:, 1] - y).min()
     assert width > 0 and reach >= rough.tool.diameter_mm / 2 + width / 2 - 2 * tp.mm_per_px
-    # the dome and box peak at the box's corner: no patch left, so zero on the bed
+    assert z0 == 0.0                                 # 10 mm of stock top: zero on it
+    # the dome and box peak at the box's corner: no top left to zero on, so the flat floor
+    # roughing's last level leaves (the plate around them), at that level's Z
     peak = toolpath.plan(dome_and_box(), cnc())
-    assert peak.touch_off_mm is None
+    fx, fy, fwidth, fz = peak.touch_off_mm
+    assert fz == pytest.approx(peak.passes[0].levels_mm[-1]) and fwidth >= 5.0
     text = gcode.write(peak, tmp_path / "peak", "dome")[1].read_text()
-    assert "(MSG,Load ball3 3 mm ball; no top left: bed is Z-20)" in text
+    assert f"(MSG,Load ball3 3 mm ball; Z{fz:g} on the floor at X{fx:g} Y{fy:g})" in text
+    assert f"G10 L20 P0 Z{fz:g})" in text
+    # and there the roughed surface (the roughing pass alone, simulated) is flat at that Z
+    import dataclasses
+    rel = dome_and_box()
+    roughed = simulate.simulate(rel, dataclasses.replace(peak, passes=peak.passes[:1]), 0.05)
+    mm = rel.mm_per_px
+    rows = rel.z.shape[0]
+    r0, c0 = round(rows - 1 - fy / mm), round(fx / mm)
+    half = int(fwidth / 2 / mm) - 1
+    yy, xx = np.mgrid[-half: half + 1, -half: half + 1]
+    disc = yy ** 2 + xx ** 2 <= (half - 1) ** 2        # inside the patch, not on its rim
+    patch = roughed.machined[r0 - half: r0 + half + 1, c0 - half: c0 + half + 1] - peak.z_top_mm
+    assert np.abs(patch[disc] - fz).max() < 0.01
+    # and with nothing to touch off on at all, the bed
+    assert gcode.zero_hint(dataclasses.replace(peak, touch_off_mm=None)) == \
+        "no top left: bed is Z-20"
     # a single tool is one file, relief.gcode, whatever the setting
     one = toolpath.plan(dome_and_box(), cnc(tool("ball", 3.0, stepdown_mm=50.0)),
                         toolpath.Settings(rough=False))
@@ -255,8 +274,8 @@ def test_gcode_command_end_to_end(tmp_path, profile):
         for f in rep["files"]:
             assert_grbl((out / f).read_text())
         t = rep["touch_off"]
-        assert f"after roughing, set Z0 on the uncut top at X{t['x_mm']:g} Y{t['y_mm']:g}" in \
-            result.output
+        assert f"after roughing, set Z{t['z_mm']:g} on the floor at X{t['x_mm']:g} " \
+            f"Y{t['y_mm']:g}" in result.output      # piazza's top is a 1.5 mm strip: the floor
         again = CliRunner().invoke(main, ["gcode", str(REPO / "jobs" / "piazza"), "--out",
                                           str(out), "--profile", profile, "--one-file"])
         assert again.exit_code == 0, again.output       # and the split files are gone
@@ -359,7 +378,7 @@ def test_a_long_tool_name_never_cuts_the_coordinates_off_the_message(tmp_path):
     z[40:90, 120:170] += 4.0
     long_ball = tool("ball", 3.0, name="T2 3 mm ball nose, 2 flute carbide, upcut, long reach")
     tp = toolpath.plan(relief(z, 0.2, 3.0), cnc(tool("flat", 6.0), long_ball))
-    x, y, _ = tp.touch_off_mm
+    x, y, _, _ = tp.touch_off_mm
     for split in (True, False):
         files = gcode.write(tp, tmp_path / str(split), "plateau", split_tools=split)
         msgs = [ln for f in files for ln in f.read_text().splitlines() if ln.startswith("(MSG,")]

@@ -146,8 +146,10 @@ def zero_hint(tp: Toolpath) -> str:
     the patch of stock top roughing left, else on the bed, the stock's thickness below Z0."""
     if tp.touch_off_mm is None:
         return f"no top left: bed is Z-{tp.stock_mm[2]:g}"
-    x, y, _ = tp.touch_off_mm
-    return f"Z0 on the uncut top at X{x:g} Y{y:g}"
+    x, y, _, z = tp.touch_off_mm
+    if z == 0:
+        return f"Z0 on the uncut top at X{x:g} Y{y:g}"
+    return f"Z{z:g} on the floor at X{x:g} Y{y:g}"
 
 
 def pass_lines(p: Pass, safe_z: float, clear_z: float) -> list[str]:
@@ -247,8 +249,12 @@ def _message(lead: str, name: str, tail: str) -> str:
 def _touch_off_note(tp: Toolpath) -> list[str]:
     if tp.touch_off_mm is None:
         return []
-    return [_comment(f"roughing left the stock top {tp.touch_off_mm[2]:g} mm wide there; "
-                     "the rest lies lower")]
+    _, _, width, z = tp.touch_off_mm
+    if z == 0:
+        return [_comment(f"roughing left the stock top {width:g} mm wide there; the rest lies "
+                         "lower")]
+    return [_comment("no usable stock top is left: touch the tool off on the roughed floor"),
+            _comment(f"there, {width:g} mm wide, and set its Z to {z:g}: G10 L20 P0 Z{z:g}")]
 
 
 def check_grbl(lines: list[str]) -> None:

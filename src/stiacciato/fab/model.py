@@ -38,9 +38,10 @@ class Toolpath:
     stock_mm: tuple[float, float, float]   # x, y, thickness
     safe_z_mm: float
     report: dict[str, Any] = field(default_factory=dict, compare=False)
-    # where the tool after roughing is zeroed: X, Y (work mm) of the widest patch of stock top
-    # that roughing leaves uncut, and that patch's width (mm); None without roughing
-    touch_off_mm: tuple[float, float, float] | None = None
+    # where the tool after roughing is zeroed: X, Y (work mm) of the widest flat patch roughing
+    # leaves at a known height, its width and that height Z (0: the uncut stock top; else the
+    # floor of roughing's last level); None without roughing or without such a patch
+    touch_off_mm: tuple[float, float, float, float] | None = None
 
 
 @dataclass(frozen=True)

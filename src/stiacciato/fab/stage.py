@@ -298,9 +298,12 @@ def cnc_report(tp: Toolpath, files: list[Path], rapid: float) -> dict[str, Any]:
         **({"zero_after_roughing": gcode_mod.zero_hint(tp)}
            if any(p.role == "rough" for p in tp.passes) else {}),
         **({"touch_off": {"x_mm": tp.touch_off_mm[0], "y_mm": tp.touch_off_mm[1],
-                          "width_mm": tp.touch_off_mm[2],
+                          "width_mm": tp.touch_off_mm[2], "z_mm": tp.touch_off_mm[3],
                           "why": "zero the tool after roughing here: the stock top roughing "
-                                 "left uncut"}} if tp.touch_off_mm else {}),
+                                 "left uncut" if tp.touch_off_mm[3] == 0 else
+                                 "touch the tool off here and set Z to z_mm: the floor of "
+                                 "roughing's last level (no usable stock top is left)"}}
+           if tp.touch_off_mm else {}),
     }
 
 

@@ -41,7 +41,8 @@ class Settings:
     rough: bool = True             # False: finish only (soft material, shallow relief)
 
 
-MIN_TOUCH_OFF_MM = 1.0    # the narrowest patch of stock top a tool can be zeroed on
+MIN_TOUCH_OFF_MM = 1.0    # the narrowest patch a tool can be zeroed on
+COMFORTABLE_TOUCH_OFF_MM = 5.0   # below this, a wider roughing floor is the better reference
 
 
 def check_tool_names(cnc: Cnc, names: Sequence[str | None], profile: str | None = None,
@@ -131,7 +132,7 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
                                   f"reach of tool '{rough.name}' ({rough.flute_length_mm:g} mm)")
         if r_deep > 0:
             passes.append(_rough(tip_r, work, rough, mm, settings.allowance_mm, tol))
-            touch_off = _touch_off(tip_r, rough, mm)
+            touch_off = _touch_off(tip_r, rough, mm, passes[-1].levels_mm[-1])
         else:
             report["roughing"] = "skipped: nothing to remove beyond the allowance"
 
@@ -164,32 +165,47 @@ def _check_engagement(deepest: float, rough: Tool | None, finish: Tool, s: Setti
             "leave less for the finish (--allowance / allowance_mm)")
 
 
-def _touch_off(tip: np.ndarray, tool: Tool, mm: float) -> tuple[float, float, float] | None:
-    """The centre and width (work mm) of the widest disc of stock top that roughing leaves.
+def _touch_off(tip: np.ndarray, tool: Tool, mm: float, floor_z: float
+               ) -> tuple[float, float, float, float] | None:
+    """Where the tool after roughing is zeroed: X, Y (work mm) and width of the widest flat
+    patch roughing leaves at a known height, and that height Z.
 
-    The next tool is zeroed on the stock top, and after roughing little of it is left (on
-    piazza a 1.5 mm strip): a roughing tool centred where its tip goes below Z0 takes the top
-    within its radius, so the top survives farther than a radius from every such centre (and
-    inside the stock's edges, which are no cut). None if no patch `MIN_TOUCH_OFF_MM` wide is left
-    (the top was a peak or a ridge).
+    First the stock top itself (Z 0), of which little is left (on piazza a 1.5 mm strip): a
+    roughing tool centred where its tip goes below Z0 takes the top within its radius, so the
+    top survives farther than a radius from every such centre, and inside the stock's edges.
+    Where that is narrower than `COMFORTABLE_TOUCH_OFF_MM`, the floor of roughing's last level
+    (`floor_z`, flat wherever the tool cut down to it) if wider. None if neither is
+    `MIN_TOUCH_OFF_MM` wide.
     """
     rows, cols = tip.shape
-    cut = tip < -1e-6
+    r_px = tool.diameter_mm / 2.0 / mm
     ry = np.arange(rows, dtype=np.float32)          # the stock's edges pass through the outer
     rx = np.arange(cols, dtype=np.float32)          # samples (x = 0 at column 0)
-    free = np.minimum(np.minimum(ry, rows - 1 - ry)[:, None],
-                      np.minimum(rx, cols - 1 - rx)[None, :]) * np.float32(mm)
-    if cut.any():
-        dist = cv2.distanceTransform((~cut).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        free = np.minimum(free, dist * np.float32(mm) - np.float32(tool.diameter_mm / 2.0))
-    best = float(free.max())
-    if best < MIN_TOUCH_OFF_MM / 2:
+    edge = np.minimum(np.minimum(ry, rows - 1 - ry)[:, None],
+                      np.minimum(rx, cols - 1 - rx)[None, :])
+
+    def dist_to(mask: np.ndarray) -> np.ndarray:    # pixels to the nearest True of `mask`
+        if not mask.any():
+            return np.full(mask.shape, np.float32(1e9))
+        return cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2,
+                                     cv2.DIST_MASK_PRECISE)
+
+    top = np.minimum(edge, dist_to(tip < -1e-6) - np.float32(r_px))
+    floor_area = dist_to(tip <= floor_z + 1e-3) <= r_px        # swept flat at the last level
+    floor = np.minimum(edge, dist_to(~floor_area)) if floor_z < 0 else np.zeros_like(edge)
+    best_top, best_floor = float(top.max()) * mm, float(floor.max()) * mm
+    if 2 * best_top >= COMFORTABLE_TOUCH_OFF_MM or best_top >= best_floor:
+        free, best, z = top, best_top, 0.0
+    else:
+        free, best, z = floor, best_floor, floor_z
+    if 2 * best < MIN_TOUCH_OFF_MM:
         return None                     # a point or a sliver: nothing to touch a tool off on
     # of the (near) widest spots, the one nearest the middle: a strip's middle, not its corner
-    rr, cc = np.nonzero(free >= best - 0.05)
+    rr, cc = np.nonzero(free * mm >= best - 0.05)
     k = int(np.argmin((rr - rows / 2.0) ** 2 + (cc - cols / 2.0) ** 2))
     r, c = int(rr[k]), int(cc[k])
-    return (round(c * mm, 1), round((rows - 1 - r) * mm, 1), round(2.0 * float(free[r, c]), 1))
+    return (round(c * mm, 1), round((rows - 1 - r) * mm, 1),
+            round(2.0 * float(free[r, c]) * mm, 1), round(z, 3))
 
 
 def _to_work(cols_px: np.ndarray, rows_px: np.ndarray, z: np.ndarray, rows: int, mm: float,
