@@ -396,3 +396,21 @@ def test_the_profile_s_spin_up_time_is_the_dwell_after_each_spindle_start(tmp_pa
         text = f.read_text()
         assert "\nG4 P8\n" in text and "G4 P3" not in text
     assert profiles.load("grbl-router").cnc.spinup_s == 3.0
+
+
+def test_programs_built_before_a_format_change_are_rebuilt(tmp_path, monkeypatch):
+    """Same inputs, other G-code (one file per tool): the old program must not pass for up to
+    date and be sent."""
+    ctx = fake_ctx(tmp_path, "grbl-router")
+    before = stage.fingerprint(ctx)
+    monkeypatch.setattr(stage, "FORMAT", stage.FORMAT + 1)
+    assert stage.fingerprint(ctx) != before
+
+
+def test_a_touch_off_patch_at_the_stock_edge_stays_on_the_stock(tmp_path):
+    """The edge passes through the outer samples: a patch against it is measured from there."""
+    z = np.full((150, 200), 3.0, np.float32)
+    z[10:140, 0:27] += 4.0                       # 5.4 mm wide, 26 mm tall, against the left edge
+    tp = toolpath.plan(relief(z, 0.2, 3.0), cnc(), toolpath.Settings())
+    x, y, width, z0 = tp.touch_off_mm
+    assert z0 == 0.0 and width >= 5.0 and x - width / 2 >= -1e-6     # not past the edge

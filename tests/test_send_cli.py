@@ -14,7 +14,7 @@ from click.testing import CliRunner
 
 from stiacciato.cli import main
 
-from stiacciato.send import journal as jr
+from stiacciato.send import Cancel, journal as jr
 
 from test_send_support import (TOOL_CHANGE_MSG, cnc_lines, grbl, printer_lines, tool_change_lines,
                                write)
@@ -159,3 +159,16 @@ def test_on_a_terminal_ctrl_c_at_the_prompt_stops_safely(tmp_path):
     finally:
         proc.kill()
         os.close(master)
+
+
+def test_the_grbl_zeroing_hint_is_for_grbl_pauses_only(capsys):
+    """A Marlin M0 ('Load the red filament') is not GRBL's hold: no Ctrl-C-and-zero advice."""
+    from stiacciato.cli.send import _Display, _Prompt
+    from stiacciato.send import Pause
+
+    prompt = _Prompt(_Display(False), Cancel())
+    prompt._enter = lambda: True
+    assert prompt(Pause(7, "Load T2 3 mm ball; Z0 on the stock top", "M0", "grbl"))
+    assert "GRBL cannot jog or zero while held here" in capsys.readouterr().err
+    assert prompt(Pause(7, "Load the red filament", "M0", "marlin"))
+    assert "GRBL cannot" not in capsys.readouterr().err

@@ -259,3 +259,26 @@ def test_refusals(tmp_path):
         send_file(path, "sim://grbl", resume=True)
     with pytest.raises(StiacciatoError, match="cannot open port socket://"):
         send_file(path, "socket://127.0.0.1:9", "grbl")
+
+
+def test_resume_before_the_first_cut_sends_the_whole_file_again(tmp_path):
+    """Stopped in the header (modes, spindle start): no X/Y to go back to, and nothing cut, so
+    the restart is the file from the start, not a refusal."""
+    from stiacciato.send import gcode as gc
+
+    lines = ["G21 G90", "M5", "G0 Z5", "M3 S12000", "G4 P0.1", "G0 X1 Y1", "G1 Z-1 F100",
+             "X5", "G0 Z5", "M5", "M30"]
+    path = write(tmp_path, lines)
+    prog = gc.load(path, "grbl")
+    j = jr.Journal(path.with_name("job.nc.journal"))
+    j.start(file=str(path), sha256=prog.sha256, protocol="grbl", lines=len(prog.lines),
+            port="sim", resume_from=None)
+    j.ack(4, complete=4)
+    j.event("lost", reason="test", line=4)
+    j.close()
+    assert jr.read(path.with_name("job.nc.journal")).complete == 4
+    emu = grbl(speed=2000.0)
+    res, stop = run(emu, path, "grbl", resume=True)
+    assert stop is None, stop
+    assert any("sent again from the start" in w for w in res.warnings)
+    assert emu.executed == expected(lines, "grbl")

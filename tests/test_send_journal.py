@@ -150,3 +150,32 @@ def test_cnc_resume_waits_the_profile_s_spin_up(tmp_path):
     prog = gcode.load(write(tmp_path, ["G21", "M3 S12000", "G0 Z1", "G0 X1 Y1", "G1 Z-1 F100",
                                        "G1 X5"]), "grbl")
     assert "G4P8" in [ln.text for ln in resume.cnc_preamble(prog, 5, 5.0, spinup_s=8.0)]
+
+
+def test_cnc_resume_restores_grbl_s_tool_length_offset(tmp_path):
+    """GRBL's soft reset on the stop clears G43.1: without it again the cut is 0.2 mm off."""
+    lines = ["G21", "G0 X1 Y2 Z3", "G43.1 Z-0.2", "G1 Z-1 F100", "X5"]
+    pre = [ln.text for ln in resume.cnc_preamble(gcode.load(write(tmp_path, lines), "grbl"),
+                                                   5, 5.0)]
+    assert pre[:3] == ["G21G90G54G17G94", "G43.1Z-0.2", "G0Z5"]
+    cancelled = lines + ["G49", "G0 Z3", "G1 X6"]
+    pre = [ln.text for ln in resume.cnc_preamble(gcode.load(write(tmp_path, cancelled), "grbl"),
+                                                   8, 5.0)]
+    assert not any(t.startswith("G43.1") for t in pre)
+
+
+def test_marlin_s_own_moves_leave_the_position_unknown(tmp_path):
+    """Marlin's G61 restores a saved position (GRBL's G61 is a path mode); bare G29, G12, G27
+    move the nozzle wherever they need."""
+    for move in ("G61 X0 Y0 Z0 S0", "G29", "G12", "G27"):
+        st = gcode.modal_state_at(gcode.load(write(tmp_path, ["G0 X1 Y2 Z3", move], "p.gcode"),
+                                             "marlin"), 2)
+        assert st.pos == [None, None, None], move
+    st = gcode.modal_state_at(gcode.load(write(tmp_path, ["G0 X1 Y2 Z3", "G61 X4"]), "grbl"), 2)
+    assert st.pos == [4.0, 2.0, 3.0]                 # GRBL: exact path mode, then a move
+
+
+def test_a_job_stopped_before_its_first_cut_is_sent_again_from_the_start(tmp_path):
+    lines = ["G21 G90", "M5", "G0 Z5", "M3 S12000", "G4 P1", "G0 X1 Y1", "G1 Z-1 F100", "X5"]
+    prog = gcode.load(write(tmp_path, lines), "grbl")
+    assert resume.nothing_cut(prog, 6) and not resume.nothing_cut(prog, 7)

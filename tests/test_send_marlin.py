@@ -160,10 +160,13 @@ def test_printer_resume_needs_the_flag_and_never_homes(tmp_path):
     with pytest.raises(StiacciatoError, match="lost its position: this print cannot be resumed"):
         send_file(path, marlin(reset_on_open=False).port, "marlin", resume=True,
                   printer_resume=True)
-    # a board that kept power and position (the first resume attempt never happened)
-    lines_journal = path.with_name("p.gcode.journal")
-    kept = [ln for ln in lines_journal.read_text().splitlines() if "position_lost" not in ln]
-    lines_journal.write_text("\n".join(kept) + "\n")
+    # sent again from the start, it is a new job: a stop in it can be resumed again
+    _, stop3 = run(marlin(faults=Faults(vanish_after=400)), path, "marlin")
+    assert stop3 is not None
+    state = jr.read(path.with_name("p.gcode.journal"))
+    assert not state.position_lost
+    c = state.complete
+    # and a board that kept power and position (no reset on opening) resumes it
     emu2 = marlin(reset_on_open=False)
     res2, stop2 = run(emu2, path, "marlin", resume=True, printer_resume=True)
     assert stop2 is None, stop2

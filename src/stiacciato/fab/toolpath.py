@@ -147,9 +147,11 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
 
 
 def _check_engagement(deepest: float, rough: Tool | None, finish: Tool, s: Settings) -> None:
-    """The finishing tool never cuts deeper into stock than its step-down in one pass: all of
-    the relief's depth without roughing, the allowance after it (`--no-rough` on piazza had the
-    3 mm ball slot 7.8 mm deep at full feed)."""
+    """Refuse what makes the finishing tool cut deeper than its step-down everywhere: all of
+    the relief's depth without roughing (`--no-rough` on piazza had the 3 mm ball slot 7.8 mm
+    deep at full feed), an allowance deeper than it after roughing. Where the roughing tool
+    cannot reach (beside walls) the finish still cuts deeper locally; the simulated cut
+    measures that and the build warns (fab/stage.py)."""
     limit = finish.stepdown_mm + 1e-6
     if rough is None and deepest > limit:
         why = "with roughing off," if not s.rough else "the profile has no roughing tool, so"

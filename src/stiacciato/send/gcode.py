@@ -48,6 +48,7 @@ class Program:
     sha256: str
     # file line of each program pause (M0; M1 too on Marlin) -> what the operator should read
     pauses: dict[int, str] = field(default_factory=dict)
+    protocol: str = "grbl"
 
     def index_after(self, file_line: int) -> int:
         """Index of the first line to send after file line `file_line` (for resume)."""
@@ -149,7 +150,7 @@ def load(path: str | Path, protocol: str) -> Program:
             pauses[i] = pause_message(raw_lines, i - 1, t, protocol)
     if not lines:
         raise StiacciatoError("the G-code file has no commands", file=p)
-    return Program(p, lines, len(raw_lines), hashlib.sha256(data).hexdigest(), pauses)
+    return Program(p, lines, len(raw_lines), hashlib.sha256(data).hexdigest(), pauses, protocol)
 
 
 def words(text: str) -> list[tuple[str, float]]:
@@ -214,6 +215,8 @@ class ModalState:
     bed: float | None = None
     fan: float | None = None
     unsafe: str | None = None  # why a restart can't be computed, if it can't
+    tool_offset: float | None = None   # GRBL's G43.1 Z (mm), which a soft reset clears
+    protocol: str = "grbl"     # Marlin reads some G-codes otherwise (G61 restores a position)
 
     def feed_line(self, line: Line) -> None:
         if line.text.startswith("$"):   # settings, jogs and homing leave the program's modes,
@@ -294,7 +297,15 @@ class ModalState:
             return
         if any(g in (4.0, 10.0, 28.1, 30.1) for g in gs) or self.motion == "G80":
             return
-        if any(g not in _MODAL_G for g in gs):  # G43.1 Z-0.2, Marlin's G29 P1 X5 Y5: not a
+        if 43.1 in gs and "Z" in vals:
+            self.tool_offset = vals["Z"] * mm   # the work Z shifts by it: Z unknown below
+        if 49.0 in gs:
+            self.tool_offset = None
+        modal = _MODAL_G if self.protocol == "grbl" else _MODAL_G - {61.0}
+        if any(g not in modal for g in gs):     # G43.1 Z-0.2, Marlin's G29 P1 X5 Y5: not a
+            if self.protocol == "marlin" and not axes:
+                self.pos = [None, None, None]   # Marlin's bare G29, G12, G27, G61: the
+                return                          # nozzle goes somewhere of its own
             for ax in axes:                     # move to those numbers, but the tool may
                 self.pos[ax] = None             # have gone anywhere on those axes
             return
@@ -321,7 +332,7 @@ _MOTION_SAFE_M = {0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 7.0, 8.0, 9.0, 30.0, 56.0}
 
 def modal_state_at(program: Program, file_line: int) -> ModalState:
     """The controller's state after file line `file_line` ran (lines after it not yet)."""
-    st = ModalState()
+    st = ModalState(protocol=program.protocol)
     for ln in program.lines:
         if ln.number > file_line:
             break

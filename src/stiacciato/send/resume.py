@@ -10,7 +10,7 @@ that had in fact been cut costs air; skipping one would leave material, hence th
 from __future__ import annotations
 
 from ..errors import StiacciatoError
-from .gcode import Line, ModalState, Program, modal_state_at
+from .gcode import Line, ModalState, Program, modal_state_at, words
 
 SPINUP_S = 3.0
 SOFTEN_C = 180.0             # a print resume lifts the nozzle once it is this warm
@@ -19,6 +19,19 @@ SLOW_PLUNGE_MM_MIN = 100.0   # the restart plunge when no profile gives the tool
 
 def _fmt(v: float) -> str:
     return f"{v:.4f}".rstrip("0").rstrip(".") or "0"
+
+
+def nothing_cut(program: Program, after_line: int) -> bool:
+    """Did the job stop before its first feed move (in the header: modes, spindle, retract)?
+    Then it is simply sent again from the start."""
+    st = ModalState(protocol=program.protocol)
+    for ln in program.lines:
+        if ln.number > after_line:
+            break
+        st.feed_line(ln)
+        if st.motion in ("G1", "G2", "G3") and any(k in "XYZ" for k, _ in words(ln.text)):
+            return False
+    return True
 
 
 def cnc_preamble(program: Program, after_line: int, safe_z_mm: float,
@@ -32,10 +45,14 @@ def cnc_preamble(program: Program, after_line: int, safe_z_mm: float,
     x, y, z = (None if v is None else v / 25.4 if inch else v for v in st.pos)   # file units
     if after_line > 0 and (x is None or y is None):
         raise StiacciatoError("cannot resume: the tool's X/Y at this line is not known from the "
-                              "file (a work-offset switch, probe or machine-frame move with no "
-                              "move since)", file=program.path, line=after_line)
+                              "file (no absolute X/Y move before it, or a work-offset switch, "
+                              "probe or machine-frame move since the last one)",
+                              file=program.path, line=after_line)
     safe = safe_z_mm / 25.4 if inch else safe_z_mm
-    out = [f"{st.units}G90{st.wcs}{st.plane}{st.feed_mode}", f"G0Z{_fmt(safe)}"]
+    out = [f"{st.units}G90{st.wcs}{st.plane}{st.feed_mode}"]
+    if st.tool_offset is not None:     # GRBL's soft reset on the stop cleared it
+        out.append(f"G43.1Z{_fmt(st.tool_offset / 25.4 if inch else st.tool_offset)}")
+    out.append(f"G0Z{_fmt(safe)}")
     if st.spindle in ("M3", "M4"):
         s = f"S{_fmt(st.spindle_speed)}" if st.spindle_speed is not None else ""
         out += [f"{st.spindle}{s}", f"G4P{_fmt(spinup_s)}"]
@@ -80,8 +97,10 @@ def printer_preamble(program: Program, after_line: int, lift_mm: float = 2.0) ->
     if st.bed:
         out.append(f"M140 S{_fmt(st.bed)}")
     if st.hotend:
-        out += [f"M104 S{_fmt(st.hotend)}", f"M109 S{_fmt(min(st.hotend, SOFTEN_C))}"]
+        out.append(f"M109 S{_fmt(min(st.hotend, SOFTEN_C))}")
     out += ["G91", f"G1 Z{_fmt(lift_mm)} F600", "G90"]
+    if st.hotend and st.hotend > SOFTEN_C:
+        out.append(f"M104 S{_fmt(st.hotend)}")     # on to full heat while the bed waits
     if st.bed:
         out.append(f"M190 S{_fmt(st.bed)}")
     if st.hotend:

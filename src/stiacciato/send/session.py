@@ -103,6 +103,10 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
             raise StiacciatoError("the journal says this job completed; nothing to resume",
                                   file=jpath)
         floor = state.complete
+        if protocol == "grbl" and 0 < floor and _resume.nothing_cut(program, floor):
+            warnings.append(f"nothing had been cut by line {floor}: the file is sent again from "
+                            "the start")
+            floor = 0
         if protocol == "marlin":
             if not printer_resume:
                 raise StiacciatoError(
