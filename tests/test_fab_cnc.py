@@ -414,3 +414,27 @@ def test_a_touch_off_patch_at_the_stock_edge_stays_on_the_stock(tmp_path):
     tp = toolpath.plan(relief(z, 0.2, 3.0), cnc(), toolpath.Settings())
     x, y, width, z0 = tp.touch_off_mm
     assert z0 == 0.0 and width >= 5.0 and x - width / 2 >= -1e-6     # not past the edge
+
+
+def test_a_floor_patch_is_one_the_roughing_really_cut_down_to(tmp_path):
+    """Roughing runs on scan lines 2.4 mm apart: a slot just wider than the 6 mm flat, centred
+    between two lines, is never roughed to the floor, though every pixel of it could be. Taken
+    for the floor, it had the operator zero 6 mm too deep (the finish would have crashed)."""
+    import dataclasses
+
+    mm, rows, cols = 0.15, 321, 481
+    z = np.full((rows, cols), 9.0, np.float32)              # a field at work Z -2
+    yy, xx = np.mgrid[0:rows, 0:cols]
+    z[(yy - 160) ** 2 + (xx - 60) ** 2 <= (0.5 / mm) ** 2] = 11.0     # a 1 mm peak: Z0
+    z[(yy - 64) ** 2 + (xx - 400) ** 2 <= (3.25 / mm) ** 2] = 3.0      # a pocket on a scan line
+    z[(np.abs(yy - 248) <= 3.4 / mm) & (xx > 120) & (xx < 320)] = 3.0  # a slot between lines
+    rel = relief(z, mm, 3.0)
+    tp = toolpath.plan(rel, cnc(), toolpath.Settings())
+    x, y, width, fz = tp.touch_off_mm
+    assert fz == tp.passes[0].levels_mm[-1] and width >= 3.0 + 2.0      # room for the ball
+    roughed = simulate.simulate(rel, dataclasses.replace(tp, passes=tp.passes[:1]), 0.05)
+    r0, c0 = round(rows - 1 - y / mm), round(x / mm)
+    half = int(width / 2 / mm) - 1
+    yy, xx = np.mgrid[-half: half + 1, -half: half + 1]
+    patch = roughed.machined[r0 - half: r0 + half + 1, c0 - half: c0 + half + 1] - tp.z_top_mm
+    assert np.abs(patch[yy ** 2 + xx ** 2 <= half ** 2] - fz).max() < 0.01

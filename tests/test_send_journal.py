@@ -116,7 +116,7 @@ def test_modal_state_tracks_mm_through_unit_switches_and_ignores_settings_words(
     (["$J=G91X10F100"], [0]),               # a jog moves the tool
     (["$H"], [0, 1, 2]),                     # homing
     (["G43.1 Z-0.2"], [2]),                  # a tool-length offset, not a move to Z-0.2
-    (["G29 P1 X5 Y5"], [0, 1]),              # Marlin probing: not a move to X5 Y5
+    (["G29 P1 X5 Y5"], [0, 1, 2]),           # Marlin probing: not a move to X5 Y5, Z moves too
     (["G38.2 Z-10 F50", "Z-12"], [0, 1, 2]),  # the probe mode stays: Z-12 probes again
 ])
 def test_modal_state_forgets_what_the_lines_do_not_tell(tmp_path, after, unknown):
@@ -162,15 +162,23 @@ def test_cnc_resume_restores_grbl_s_tool_length_offset(tmp_path):
     pre = [ln.text for ln in resume.cnc_preamble(gcode.load(write(tmp_path, cancelled), "grbl"),
                                                    8, 5.0)]
     assert not any(t.startswith("G43.1") for t in pre)
+    after_g80 = ["G21", "G0 X1 Y2 Z3", "G80", "G43.1 Z-0.5", "G0 Z3", "G1 Z-1 F100", "X5"]
+    pre = [ln.text for ln in resume.cnc_preamble(gcode.load(write(tmp_path, after_g80), "grbl"),
+                                                   7, 5.0)]
+    assert "G43.1Z-0.5" in pre
 
 
 def test_marlin_s_own_moves_leave_the_position_unknown(tmp_path):
     """Marlin's G61 restores a saved position (GRBL's G61 is a path mode); bare G29, G12, G27
     move the nozzle wherever they need."""
-    for move in ("G61 X0 Y0 Z0 S0", "G29", "G12", "G27"):
+    for move in ("G61 X0 Y0 Z0 S0", "G29", "G12", "G27", "G29 P9 X10 Y-4 W32 H4", "G12 X"):
         st = gcode.modal_state_at(gcode.load(write(tmp_path, ["G0 X1 Y2 Z3", move], "p.gcode"),
                                              "marlin"), 2)
         assert st.pos == [None, None, None], move
+    for still in ("G10", "G11", "G60"):             # firmware retraction, saving a position
+        st = gcode.modal_state_at(gcode.load(write(tmp_path, ["G0 X1 Y2 Z3", still], "p.gcode"),
+                                             "marlin"), 2)
+        assert st.pos == [1.0, 2.0, 3.0], still
     st = gcode.modal_state_at(gcode.load(write(tmp_path, ["G0 X1 Y2 Z3", "G61 X4"]), "grbl"), 2)
     assert st.pos == [4.0, 2.0, 3.0]                 # GRBL: exact path mode, then a move
 

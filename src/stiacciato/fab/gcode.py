@@ -254,7 +254,8 @@ def _touch_off_note(tp: Toolpath) -> list[str]:
         return [_comment(f"roughing left the stock top {width:g} mm wide there; the rest lies "
                          "lower")]
     return [_comment("no usable stock top is left: touch the tool off on the roughed floor"),
-            _comment(f"there, {width:g} mm wide, and set its Z to {z:g}: G10 L20 P0 Z{z:g}")]
+            _comment(f"there, {width:g} mm wide, and set its Z to {z:g}: G10 L20 P0 Z{z:g}"),
+            _comment("with a feeler or paper, before this file runs: it cuts that floor lower")]
 
 
 def check_grbl(lines: list[str]) -> None:

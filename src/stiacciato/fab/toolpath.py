@@ -43,6 +43,7 @@ class Settings:
 
 MIN_TOUCH_OFF_MM = 1.0    # the narrowest patch a tool can be zeroed on
 COMFORTABLE_TOUCH_OFF_MM = 5.0   # below this, a wider roughing floor is the better reference
+FLOOR_CLEARANCE_MM = 2.0   # a floor to zero on is this much wider than the tool touching it
 
 
 def check_tool_names(cnc: Cnc, names: Sequence[str | None], profile: str | None = None,
@@ -132,7 +133,9 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
                                   f"reach of tool '{rough.name}' ({rough.flute_length_mm:g} mm)")
         if r_deep > 0:
             passes.append(_rough(tip_r, work, rough, mm, settings.allowance_mm, tol))
-            touch_off = _touch_off(tip_r, rough, mm, passes[-1].levels_mm[-1])
+            touch_off = _touch_off(tip_r, rough, mm, passes[-1].levels_mm[-1],
+                                   _scan_lines(rows, _step_px(rough.stepover_mm, mm)),
+                                   finish.diameter_mm + FLOOR_CLEARANCE_MM)
         else:
             report["roughing"] = "skipped: nothing to remove beyond the allowance"
 
@@ -167,8 +170,8 @@ def _check_engagement(deepest: float, rough: Tool | None, finish: Tool, s: Setti
             "leave less for the finish (--allowance / allowance_mm)")
 
 
-def _touch_off(tip: np.ndarray, tool: Tool, mm: float, floor_z: float
-               ) -> tuple[float, float, float, float] | None:
+def _touch_off(tip: np.ndarray, tool: Tool, mm: float, floor_z: float, lines: np.ndarray,
+               min_floor_mm: float) -> tuple[float, float, float, float] | None:
     """Where the tool after roughing is zeroed: X, Y (work mm) and width of the widest flat
     patch roughing leaves at a known height, and that height Z.
 
@@ -176,8 +179,10 @@ def _touch_off(tip: np.ndarray, tool: Tool, mm: float, floor_z: float
     roughing tool centred where its tip goes below Z0 takes the top within its radius, so the
     top survives farther than a radius from every such centre, and inside the stock's edges.
     Where that is narrower than `COMFORTABLE_TOUCH_OFF_MM`, the floor of roughing's last level
-    (`floor_z`, flat wherever the tool cut down to it) if wider. None if neither is
-    `MIN_TOUCH_OFF_MM` wide.
+    (`floor_z`) if wider: flat within a radius of where the tool went down to it, on its scan
+    `lines` only (a pocket between two lines is never roughed to the floor), and at least
+    `min_floor_mm` wide, so the next tool touches the floor, not the walls around it. None if
+    neither will do.
     """
     rows, cols = tip.shape
     r_px = tool.diameter_mm / 2.0 / mm
@@ -193,9 +198,13 @@ def _touch_off(tip: np.ndarray, tool: Tool, mm: float, floor_z: float
                                      cv2.DIST_MASK_PRECISE)
 
     top = np.minimum(edge, dist_to(tip < -1e-6) - np.float32(r_px))
-    floor_area = dist_to(tip <= floor_z + 1e-3) <= r_px        # swept flat at the last level
+    down = np.zeros(tip.shape, dtype=bool)                      # where the tool went to it
+    down[lines] = tip[lines] <= floor_z + 1e-3
+    floor_area = dist_to(down) <= r_px                          # swept flat at the last level
     floor = np.minimum(edge, dist_to(~floor_area)) if floor_z < 0 else np.zeros_like(edge)
     best_top, best_floor = float(top.max()) * mm, float(floor.max()) * mm
+    if 2 * best_floor < min_floor_mm:
+        best_floor = 0.0                # the next tool would meet the walls round it
     if 2 * best_top >= COMFORTABLE_TOUCH_OFF_MM or best_top >= best_floor:
         free, best, z = top, best_top, 0.0
     else:

@@ -268,6 +268,10 @@ class ModalState:
             self.feed = vals["F"]
         if "S" in vals and not any(m in (104.0, 109.0, 140.0, 190.0, 106.0) for m in ms):
             self.spindle_speed = vals["S"]
+        if 43.1 in gs and "Z" in vals:          # GRBL's tool-length offset: the work Z shifts
+            self.tool_offset = vals["Z"] * (25.4 if self.units == "G20" else 1.0)
+        if 49.0 in gs:
+            self.tool_offset = None
         self._move(line, gs, ms, vals)
 
     def _move(self, line: Line, gs: list[float], ms: list[float], vals: dict[str, float]) -> None:
@@ -297,17 +301,13 @@ class ModalState:
             return
         if any(g in (4.0, 10.0, 28.1, 30.1) for g in gs) or self.motion == "G80":
             return
-        if 43.1 in gs and "Z" in vals:
-            self.tool_offset = vals["Z"] * mm   # the work Z shifts by it: Z unknown below
-        if 49.0 in gs:
-            self.tool_offset = None
+        if self.protocol == "marlin" and any(g in _MARLIN_MOVES for g in gs):
+            self.pos = [None, None, None]       # probing, cleaning, parking, restoring: the
+            return                              # nozzle goes where it needs, Z included
         modal = _MODAL_G if self.protocol == "grbl" else _MODAL_G - {61.0}
-        if any(g not in modal for g in gs):     # G43.1 Z-0.2, Marlin's G29 P1 X5 Y5: not a
-            if self.protocol == "marlin" and not axes:
-                self.pos = [None, None, None]   # Marlin's bare G29, G12, G27, G61: the
-                return                          # nozzle goes somewhere of its own
-            for ax in axes:                     # move to those numbers, but the tool may
-                self.pos[ax] = None             # have gone anywhere on those axes
+        if any(g not in modal for g in gs):     # G43.1 Z-0.2: not a move to those numbers,
+            for ax in axes:                     # but the tool may have gone anywhere on
+                self.pos[ax] = None             # those axes (Marlin's G10/G11/G60 do not move)
             return
         if any(m not in _MOTION_SAFE_M for m in ms) and not any(g in MOTION_G for g in gs):
             return                              # M201 X4000, M206 X10: settings, not moves
@@ -328,6 +328,9 @@ class ModalState:
 _MODAL_G = MOTION_G | {17.0, 18.0, 19.0, 20.0, 21.0, 40.0, 49.0, 54.0, 55.0, 56.0, 57.0, 58.0,
                        59.0, 61.0, 90.0, 91.0, 93.0, 94.0}
 _MOTION_SAFE_M = {0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 7.0, 8.0, 9.0, 30.0, 56.0}
+# Marlin's G-codes that move the nozzle on their own (probe, clean, park, level, calibrate,
+# restore a saved position), with or without axis words
+_MARLIN_MOVES = {12.0, 26.0, 27.0, 29.0, 34.0, 35.0, 42.0, 61.0, 76.0, 425.0}
 
 
 def modal_state_at(program: Program, file_line: int) -> ModalState:
