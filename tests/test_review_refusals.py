@@ -254,6 +254,13 @@ def test_gcode_info_refusals(tmp_path):
     ok = tmp_path / "ok.gcode"
     ok.write_text("G1 X10 F100\n")
     refused(run("gcode-info", ok, "--rapid", "0"), "--rapid")
+    toml = tmp_path / "job.toml"                 # was read as '68 lines, 2 moves, 1 pause'
+    toml.write_text('title = "x"\n[perspective]\nlines = [[[0, 580], [360, 436]]]\n')
+    refused(run("gcode-info", toml), "job.toml", "not G-code")
+    assert run("gcode-info", ok).exit_code == 0
+    numbered = tmp_path / "n.gcode"
+    numbered.write_text("; a comment\nN10 G21\n  m3 s1000\n")
+    assert run("gcode-info", numbered).exit_code == 0
 
 
 def test_vp_refusals(tmp_path):

@@ -46,7 +46,13 @@ def info(path: str | Path, rapid_mm_min: float = DEFAULT_RAPID_MM_MIN) -> dict[s
     text = data.decode("utf-8", errors="replace")
     if not text.strip():
         raise StiacciatoError("the file is empty: no G-code in it", file=path)
+    if not _COMMAND_LINE.search(text):       # job.toml, a LabelMe file: text, but no program
+        raise StiacciatoError("no line starts with a G or M command: this is not G-code",
+                              file=path)
     return parse(text, rapid_mm_min)
+
+
+_COMMAND_LINE = re.compile(r"^[ \t]*(?:N\d+[ \t]*)?[GgMm]\d", re.M)
 
 
 def parse(text: str, rapid_mm_min: float = DEFAULT_RAPID_MM_MIN) -> dict[str, Any]:
