@@ -177,9 +177,8 @@ def run(paths: Iterable[str | Path], *, workers: int | None = None, until: str |
     # options every job would refuse alike are refused once, before any job is listed failed
     from . import pipeline, profiles
 
-    if until is not None and until not in pipeline.stage_names():
-        raise StiacciatoError(f"unknown stage '{until}' (stages: "
-                              f"{', '.join(pipeline.stage_names())})")
+    if until is not None:
+        pipeline.last_stage(until)
     if profile is not None and not (profile.endswith(".toml") or "/" in profile):
         profiles.load(profile)          # a name; a path may be relative to each job
     jobs = [str(j) for j in find_jobs(paths)]

@@ -104,6 +104,15 @@ def stage_names() -> list[str]:
     return [name for name, _ in _stages()]
 
 
+def last_stage(until: str | None) -> str:
+    """The stage a build stops after: `until`, or the default; an unknown name is refused."""
+    names = stage_names()
+    until = until or (DEFAULT_UNTIL if DEFAULT_UNTIL in names else names[-1])
+    if until not in names:
+        raise StiacciatoError(f"unknown stage '{until}' (stages: {', '.join(names)})")
+    return until
+
+
 @dataclass(frozen=True)
 class BuildResult:
     out_dir: Path
@@ -124,11 +133,9 @@ def build(
     force: bool = False,
 ) -> BuildResult:
     """Build a job up to and including stage `until` (default: the solid)."""
+    until = last_stage(until)
     stages = _stages()
     names = [n for n, _ in stages]
-    until = until or (DEFAULT_UNTIL if DEFAULT_UNTIL in names else names[-1])
-    if until not in names:
-        raise StiacciatoError(f"unknown stage '{until}' (stages: {', '.join(names)})")
     t0 = time.perf_counter()
     root = resolve_root(job_dir)
     cfg = config_mod.read(root / "job.toml")
