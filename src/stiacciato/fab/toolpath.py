@@ -133,9 +133,7 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
                                   f"reach of tool '{rough.name}' ({rough.flute_length_mm:g} mm)")
         if r_deep > 0:
             passes.append(_rough(tip_r, work, rough, mm, settings.allowance_mm, tol))
-            touch_off = _touch_off(tip_r, rough, mm, passes[-1].levels_mm[-1],
-                                   _scan_lines(rows, _step_px(rough.stepover_mm, mm)),
-                                   finish.diameter_mm + FLOOR_CLEARANCE_MM)
+            touch_off = _touch_off(tip_r, passes[-1], mm, finish.diameter_mm + FLOOR_CLEARANCE_MM)
         else:
             report["roughing"] = "skipped: nothing to remove beyond the allowance"
 
@@ -170,22 +168,25 @@ def _check_engagement(deepest: float, rough: Tool | None, finish: Tool, s: Setti
             "leave less for the finish (--allowance / allowance_mm)")
 
 
-def _touch_off(tip: np.ndarray, tool: Tool, mm: float, floor_z: float, lines: np.ndarray,
-               min_floor_mm: float) -> tuple[float, float, float, float] | None:
+def _touch_off(tip: np.ndarray, rough: Pass, mm: float, min_floor_mm: float
+               ) -> tuple[float, float, float, float] | None:
     """Where the tool after roughing is zeroed: X, Y (work mm) and width of the widest flat
     patch roughing leaves at a known height, and that height Z.
 
     First the stock top itself (Z 0), of which little is left (on piazza a 1.5 mm strip): a
     roughing tool centred where its tip goes below Z0 takes the top within its radius, so the
     top survives farther than a radius from every such centre, and inside the stock's edges.
-    Where that is narrower than `COMFORTABLE_TOUCH_OFF_MM`, the floor of roughing's last level
-    (`floor_z`) if wider: flat within a radius of where the tool went down to it, on its scan
-    `lines` only (a pocket between two lines is never roughed to the floor), and at least
+    Where that is narrower than `COMFORTABLE_TOUCH_OFF_MM`, the floor of the `rough` pass's last
+    level if wider: flat within a radius of where the tool went down to it, on the rows its runs
+    follow only (a pocket between two scan lines is never roughed to the floor), and at least
     `min_floor_mm` wide, so the next tool touches the floor, not the walls around it. None if
     neither will do.
     """
     rows, cols = tip.shape
-    r_px = tool.diameter_mm / 2.0 / mm
+    r_px = rough.tool.diameter_mm / 2.0 / mm
+    floor_z = rough.levels_mm[-1]
+    lines = np.unique(np.rint(rows - 1 - np.concatenate([r[:, 1] for r in rough.runs]) / mm)
+                      ).astype(np.int64)                        # the rows the tool ran along
     ry = np.arange(rows, dtype=np.float32)          # the stock's edges pass through the outer
     rx = np.arange(cols, dtype=np.float32)          # samples (x = 0 at column 0)
     edge = np.minimum(np.minimum(ry, rows - 1 - ry)[:, None],
