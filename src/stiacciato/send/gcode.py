@@ -218,6 +218,15 @@ class ModalState:
     tool_offset: float | None = None   # GRBL's G43.1 Z (mm), which a soft reset clears
     protocol: str = "grbl"     # Marlin reads some G-codes otherwise (G61 restores a position)
 
+    @property
+    def mm_per_unit(self) -> float:
+        """Millimetres in one of the file's current units (G20: 25.4)."""
+        return 25.4 if self.units == "G20" else 1.0
+
+    def file_pos(self) -> tuple[float | None, ...]:
+        """`pos` in the file's current units, for moves written back into it."""
+        return tuple(None if v is None else v / self.mm_per_unit for v in self.pos)
+
     def feed_line(self, line: Line) -> None:
         if line.text.startswith("$"):   # settings, jogs and homing leave the program's modes,
             head = line.text[:3].upper()  # but the last two move the tool
@@ -269,7 +278,7 @@ class ModalState:
         if "S" in vals and not any(m in (104.0, 109.0, 140.0, 190.0, 106.0) for m in ms):
             self.spindle_speed = vals["S"]
         if 43.1 in gs and "Z" in vals:          # GRBL's tool-length offset: the work Z shifts
-            self.tool_offset = vals["Z"] * (25.4 if self.units == "G20" else 1.0)
+            self.tool_offset = vals["Z"] * self.mm_per_unit
         if 49.0 in gs:
             self.tool_offset = None
         self._move(line, gs, ms, vals)
@@ -277,7 +286,7 @@ class ModalState:
     def _move(self, line: Line, gs: list[float], ms: list[float], vals: dict[str, float]) -> None:
         """Where the line leaves the tool (non-modal commands first, then the modal motion)."""
         axes = [ax for ax, k in enumerate("XYZ") if k in vals]
-        mm = 25.4 if self.units == "G20" else 1.0
+        mm = self.mm_per_unit
         if 92.0 in gs:                          # G92: the current position is declared
             if "E" in vals or not axes:
                 self.e = vals.get("E", 0.0)     # printers reset E all the time: that's fine

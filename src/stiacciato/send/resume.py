@@ -41,17 +41,17 @@ def cnc_preamble(program: Program, after_line: int, safe_z_mm: float,
     if st.unsafe:
         raise StiacciatoError(f"cannot resume safely: {st.unsafe} (a restart cannot recompute "
                               "that offset)", file=program.path, line=after_line)
-    inch = st.units == "G20"
-    x, y, z = (None if v is None else v / 25.4 if inch else v for v in st.pos)   # file units
+    unit = st.mm_per_unit
+    x, y, z = st.file_pos()
     if after_line > 0 and (x is None or y is None):
         raise StiacciatoError("cannot resume: the tool's X/Y at this line is not known from the "
                               "file (no absolute X/Y move before it, or a work-offset switch, "
                               "probe or machine-frame move since the last one)",
                               file=program.path, line=after_line)
-    safe = safe_z_mm / 25.4 if inch else safe_z_mm
+    safe = safe_z_mm / unit
     out = [f"{st.units}G90{st.wcs}{st.plane}{st.feed_mode}"]
     if st.tool_offset is not None:     # GRBL's soft reset on the stop cleared it
-        out.append(f"G43.1Z{_fmt(st.tool_offset / 25.4 if inch else st.tool_offset)}")
+        out.append(f"G43.1Z{_fmt(st.tool_offset / unit)}")
     out.append(f"G0Z{_fmt(safe)}")
     if st.spindle in ("M3", "M4"):
         s = f"S{_fmt(st.spindle_speed)}" if st.spindle_speed is not None else ""
@@ -67,10 +67,8 @@ def cnc_preamble(program: Program, after_line: int, safe_z_mm: float,
                                   file=program.path, line=after_line)
         # without a profile the file's last feed may be a fast cutting one: no faster than
         # SLOW_PLUNGE into the cut
-        plunge = plunge_mm_min if plunge_mm_min is not None else min(
-            feed * (25.4 if inch else 1.0), SLOW_PLUNGE_MM_MIN)
-        if inch:
-            plunge = plunge / 25.4
+        plunge = (plunge_mm_min if plunge_mm_min is not None else min(
+            feed * unit, SLOW_PLUNGE_MM_MIN)) / unit
         out.append(f"G1Z{_fmt(z)}F{_fmt(plunge)}")
     if feed is not None:
         out.append(f"F{_fmt(feed)}")
@@ -85,7 +83,7 @@ def printer_preamble(program: Program, after_line: int, lift_mm: float = 2.0) ->
     """Marlin restart moves: heat, restore E and modes, lift, travel, lower. No homing (it would
     crash the nozzle into the print), so it assumes the printer kept its position."""
     st: ModalState = modal_state_at(program, after_line)
-    x, y, z = (None if v is None else v / 25.4 if st.units == "G20" else v for v in st.pos)
+    x, y, z = st.file_pos()
     if x is None or y is None or z is None:
         raise StiacciatoError("cannot resume the print: the nozzle position at this line is not "
                               "known from the file", file=program.path, line=after_line)
