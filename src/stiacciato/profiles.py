@@ -19,6 +19,7 @@ DEFAULT_PROFILE = "prusa-mk4"
 DEFAULT_MIN_RELIEF_MM = 0.4  # the paper, section 2.7
 DEFAULT_MAX_SPAN_MM = 600.0  # see README: two hands spread over a relief held at the chest
 DEFAULT_FDM_MARGIN_MM = 8.0  # a skirt 3 mm out plus its line, and a purge line at the edge
+DEFAULT_SPINUP_S = 3.0       # dwell after M3 for the spindle to reach speed (a VFD: 5-10 s)
 
 KINDS = ("fdm", "cnc", "mesh")
 TOOL_SHAPES = ("flat", "ball", "v")
@@ -55,7 +56,7 @@ class Cnc:
     stock_thickness_mm: float
     tools: tuple[Tool, ...]
     tolerance_mm: float = 0.05  # path simplification and the simulated cut's gouge limit
-    spinup_s: float = 3.0       # dwell after M3 for the spindle to reach speed (a VFD: 5-10 s)
+    spinup_s: float = DEFAULT_SPINUP_S
 
 
 @dataclass(frozen=True)
@@ -189,7 +190,7 @@ def parse(data: dict[str, Any], path: Path) -> Profile:
             stock_thickness_mm=stock,
             tools=tuple(tools),
             tolerance_mm=_pos(t.get("tolerance_mm", 0.05), "cnc.tolerance_mm", fail),
-            spinup_s=_pos(t.get("spinup_s", 3.0), "cnc.spinup_s", fail),
+            spinup_s=_pos(t.get("spinup_s", DEFAULT_SPINUP_S), "cnc.spinup_s", fail),
         )
     if "serial" in data:
         t = data["serial"]

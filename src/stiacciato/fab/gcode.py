@@ -16,6 +16,7 @@ import numpy as np
 from .. import __version__
 from ..errors import StiacciatoError
 from ..files import write_text
+from ..profiles import DEFAULT_SPINUP_S
 from .model import Pass, Toolpath
 
 MAX_LINE = 79
@@ -194,7 +195,8 @@ def pass_lines(p: Pass, safe_z: float, clear_z: float) -> list[str]:
     return lines
 
 
-def program_lines(tp: Toolpath, passes: Iterable[Pass], title: str, rpm_dwell_s: float = 3.0,
+def program_lines(tp: Toolpath, passes: Iterable[Pass], title: str,
+                  rpm_dwell_s: float = DEFAULT_SPINUP_S,
                   after_roughing: bool = False) -> list[str]:
     """A whole GRBL file for `passes`: header, each tool (M0 pause between), end with M30.
 
@@ -291,7 +293,7 @@ def _num(value: str) -> str:
 
 
 def write(tp: Toolpath, out_dir: Path, title: str, split_tools: bool | None = None,
-          spinup_s: float = 3.0) -> list[Path]:
+          spinup_s: float = DEFAULT_SPINUP_S) -> list[Path]:
     """Write one relief-N-ROLE.gcode per tool, or relief.gcode when one tool does it all (or
     `split_tools` is False: one file, an M0 pause between tools).
 

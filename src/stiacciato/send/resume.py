@@ -10,9 +10,9 @@ that had in fact been cut costs air; skipping one would leave material, hence th
 from __future__ import annotations
 
 from ..errors import StiacciatoError
+from ..profiles import DEFAULT_SPINUP_S
 from .gcode import Line, ModalState, Program, modal_state_at, words
 
-SPINUP_S = 3.0
 SOFTEN_C = 180.0             # a print resume lifts the nozzle once it is this warm
 SLOW_PLUNGE_MM_MIN = 100.0   # the restart plunge when no profile gives the tool's
 
@@ -35,7 +35,7 @@ def nothing_cut(program: Program, after_line: int) -> bool:
 
 
 def cnc_preamble(program: Program, after_line: int, safe_z_mm: float,
-                 plunge_mm_min: float | None = None, spinup_s: float = SPINUP_S) -> list[Line]:
+                 plunge_mm_min: float | None = None, spinup_s: float = DEFAULT_SPINUP_S) -> list[Line]:
     """GRBL restart moves to continue after file line `after_line` (lines numbered 0)."""
     st = modal_state_at(program, after_line)
     if st.unsafe:

@@ -48,6 +48,7 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
     """
     prof = _profiles.load(profile) if profile else None
     ser = prof.serial if prof is not None else None
+    cnc = prof.cnc if prof is not None else None
     if protocol is None:
         protocol = ser.protocol if ser is not None else None
     if protocol is None and port.startswith("sim://"):
@@ -76,7 +77,7 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
     rx = rx_buffer or (ser.rx_buffer if ser is not None else 128)
     dtr = dtr if dtr is not None else (ser.dtr if ser is not None else True)
     if safe_z_mm is None:
-        safe_z_mm = prof.cnc.safe_z_mm if prof is not None and prof.cnc is not None else DEFAULT_SAFE_Z_MM
+        safe_z_mm = cnc.safe_z_mm if cnc is not None else DEFAULT_SAFE_Z_MM
 
     program = gcode.load(path, protocol)
     jpath = None if journal is False else Path(journal) if journal else _journal.journal_path_for(path)
@@ -117,10 +118,8 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
         else:
             # the file does not say which of the profile's tools is in the spindle: plunge at
             # the slowest plunge feed of them all (the last cutting feed may be a fast one)
-            plunge = min((t.plunge_mm_min for t in prof.cnc.tools), default=None) \
-                if prof is not None and prof.cnc is not None else None
-            spinup = prof.cnc.spinup_s if prof is not None and prof.cnc is not None else \
-                _resume.SPINUP_S
+            plunge = min((t.plunge_mm_min for t in cnc.tools), default=None) if cnc else None
+            spinup = cnc.spinup_s if cnc else _profiles.DEFAULT_SPINUP_S
             pre = _resume.cnc_preamble(program, floor, safe_z_mm, plunge, spinup) \
                 if floor > 0 else []
         items = pre + program.lines[program.index_after(floor):]
