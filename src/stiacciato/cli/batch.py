@@ -13,6 +13,9 @@ from ..errors import StiacciatoError
 from ..files import write_json
 
 
+ENDED = ("built", "up to date", "failed")    # a job's last event: its row and clock stop
+
+
 @click.command("batch")
 @click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("-j", "--jobs", "workers", type=click.IntRange(min=1), default=None,
@@ -40,7 +43,7 @@ def command(paths: tuple[Path, ...], workers: int | None, until: str | None, pro
         if job in ended:
             return
         started.setdefault(job, time.monotonic())
-        if stage in ("built", "up to date", "failed"):
+        if stage in ENDED:
             ended[job] = time.monotonic()           # its clock stops with it
         rows[job] = [stage, message]
         if not quiet and not sys.stderr.isatty():
@@ -74,7 +77,7 @@ def _live(run, on_event, rows: dict[str, list[str]], started: dict[str, float],
         t = Table("job", "stage", "time", "result")
         for job, (stage, msg) in rows.items():
             secs = ended.get(job, time.monotonic()) - started[job]
-            done = stage in ("built", "up to date", "failed")
+            done = stage in ENDED
             t.add_row(Path(job).name, "" if done else stage, f"{secs:.1f} s",
                       stage if done else msg)
         return t
