@@ -178,12 +178,17 @@ def test_stage_writes_gcode_simulation_image_and_report(tmp_path):
                                                                   "relief-2-finish.gcode"]
     assert (ctx.stage_dir / "cnc-sim.png").is_file()
     assert g["simulation"]["max_gouge_mm"] <= 0.05
-    assert [p["role"] for p in g["passes"]] == ["rough", "finish", "finish"]
-    # beside the box's walls the 6 mm flat leaves a strip the ball then takes in one pass
+    # beside the box's walls the 6 mm flat leaves a strip over 4 mm thick: the 3 mm ball
+    # takes it in four rest levels of its 1 mm step-down, then finishes
+    assert [p["role"] for p in g["passes"]] == ["rough"] + ["rest"] * 4 + ["finish"] * 2
+    assert [p["levels_mm"] for p in g["passes"][1:5]] == [[-1.0], [-2.0], [-3.0], [-4.0]]
+    assert "4 level(s) of T2 3 mm ball nose" in g["note"]["rest"]
     cuts = g["simulation"]["cuts"]
-    assert cuts[1]["role"] == "finish" and cuts[1]["removed_mm"] > 2.0
-    assert any("cuts up to" in w and "where the roughing tool could not reach" in w
-               for w in g["warnings"])
+    assert cuts[0]["role"] == "rough" and cuts[0]["removed_mm"] > 5.0
+    for c in cuts[1:]:                     # no pass of the ball takes more than its step-down
+        assert c["removed_mm"] <= c["stepdown_mm"] + 0.05, c
+    assert max(c["removed_mm"] for c in cuts[1:5]) > 0.95     # each level does its share
+    assert not g.get("warnings")
     assert g["cutting_time_s"] > 0 and g["lines"] > 100
     with pytest.raises(StiacciatoError, match="no G-code built yet"):
         stage.load(ctx)
@@ -438,3 +443,70 @@ def test_a_floor_patch_is_one_the_roughing_really_cut_down_to(tmp_path):
     yy, xx = np.mgrid[-half: half + 1, -half: half + 1]
     patch = roughed.machined[r0 - half: r0 + half + 1, c0 - half: c0 + half + 1] - tp.z_top_mm
     assert np.abs(patch[yy ** 2 + xx ** 2 <= half ** 2] - fz).max() < 0.01
+
+
+def test_without_rest_machining_the_build_warns_of_the_heavy_finish(tmp_path, monkeypatch):
+    """The simulated cut stays the judge: were rest machining to leave a thick strip, the
+    build says where the finish cuts deeper than its step-down."""
+    monkeypatch.setattr(toolpath, "_rest", lambda *a, **k: [])
+    ctx = fake_ctx(tmp_path, "grbl-router")
+    _, section = stage.run(ctx, SimpleNamespace(relief=dome_and_box()))
+    g = section["gcode"]
+    assert [p["role"] for p in g["passes"]] == ["rough", "finish"]
+    assert g["simulation"]["cuts"][1]["removed_mm"] > 2.0
+    assert any("cuts up to" in w and "where the roughing tool could not reach" in w
+               for w in g["warnings"])
+
+
+def slot_relief(mm: float = 0.2) -> Relief:
+    """A 12 mm plateau cut by two slots 4 mm wide and 5 mm deep, one along Y (across the scan
+    lines) and one along X: wide enough for the 3 mm ball, too narrow for the 6 mm flat."""
+    z = np.full((200, 250), 12.0, np.float32)
+    z[20:180, 100:120] = 7.0
+    z[140:160, 130:230] = 7.0
+    return relief(z, mm, 3.0)
+
+
+def test_rest_machining_takes_a_slot_the_roughing_tool_cannot_enter_in_step_downs(tmp_path):
+    rel = slot_relief()
+    c = cnc(tool("flat", 6.0), tool("ball", 3.0, stepdown_mm=1.0))
+    tp = toolpath.plan(rel, c)
+    roles = [p.role for p in tp.passes]
+    assert roles == ["rest"] * 4 + ["finish"]       # the flat fits nowhere below the plateau
+    assert tp.report["roughing"].startswith("skipped")
+    rest = [p for p in tp.passes if p.role == "rest"]
+    assert [p.levels_mm for p in rest] == [(-1.0,), (-2.0,), (-3.0,), (-4.0,)]
+    assert all(p.tool.name == "ball3" for p in rest)
+    # rest runs stay in and over the slots (the ball's radius round them), never on the plateau
+    mm = rel.mm_per_px
+    inside = np.zeros(rel.z.shape, bool)
+    inside[20 - 8: 180 + 8, 100 - 8: 120 + 8] = True
+    inside[140 - 8: 160 + 8, 130 - 8: 230 + 8] = True
+    for p in rest:
+        for run in p.runs:
+            cols = np.rint(run[:, 0] / mm).astype(int)
+            rows = np.rint(rel.z.shape[0] - 1 - run[:, 1] / mm).astype(int)
+            assert inside[rows, cols].all()
+    # neighbouring runs are joined (up, across, down) rather than retracted: few runs a level
+    assert len(rest[0].runs) <= 10
+    sim = simulate.simulate(rel, tp, c.tolerance_mm)
+    cuts = sim.report["cuts"]
+    for cut in cuts:
+        assert cut["removed_mm"] <= 1.0 + c.tolerance_mm, cut
+    assert sim.report["max_gouge_mm"] <= c.tolerance_mm
+    # the slots' floors come out at the target
+    got = sim.machined[60:140, 108:112]
+    assert np.abs(got - 7.0).max() <= 0.05
+    files = gcode.write(tp, tmp_path, "slots")
+    assert [f.name for f in files] == ["relief.gcode"]          # one tool, one file
+    text = files[0].read_text()
+    assert_grbl(text)
+    assert text.count("\nM0\n") == 0 and "(rest with ball3 3 mm ball along X)" in text
+
+
+def test_no_rest_machining_where_roughing_reaches_everywhere():
+    yy, xx = np.mgrid[0:150, 0:200] * 0.2
+    bump = 5.0 * np.exp(-(np.hypot(xx - 20, yy - 15) / 6.0) ** 2)
+    tp = toolpath.plan(relief(3.0 + bump, 0.2, 3.0), cnc(tool("flat", 6.0), tool("ball", 3.0)))
+    assert [p.role for p in tp.passes] == ["rough", "finish"]    # a gentle hill: no walls
+    assert "rest" not in tp.report

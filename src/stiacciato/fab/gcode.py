@@ -311,7 +311,7 @@ def write(tp: Toolpath, out_dir: Path, title: str, split_tools: bool | None = No
     groups = by_tool if split else [list(tp.passes)]
     paths = []
     for k, group in enumerate(groups, 1):
-        name = "relief.gcode" if len(groups) == 1 else f"relief-{k}-{group[0].role}.gcode"
+        name = "relief.gcode" if len(groups) == 1 else f"relief-{k}-{group[-1].role}.gcode"
         lines = program_lines(tp, group, title, spinup_s,
                               after_roughing=k > 1 and any(p.role == "rough" for p in tp.passes))
         check_grbl(lines)

@@ -22,11 +22,12 @@ class Pass:
     """
 
     tool: Tool
-    role: str                      # rough | finish
+    role: str                      # rough | rest (the finishing tool's step-downs) | finish
     direction: str                 # x | y (scan lines along X or along Y)
     runs: tuple[np.ndarray, ...]
     stepover_mm: float             # effective (a whole number of pixels, never above the asked)
-    levels_mm: tuple[float, ...] = ()  # roughing step-down levels (Z), empty when finishing
+    levels_mm: tuple[float, ...] = ()  # roughing: step-down levels (Z); rest: depths below
+    # the stock roughing left; empty when finishing
 
 
 @dataclass(frozen=True)

@@ -32,10 +32,9 @@ class Simulation:
     report: dict[str, Any] = field(default_factory=dict)
 
 
-def tip_field(tp: Toolpath, runs, shape: tuple[int, int]) -> np.ndarray:
+def tip_field(runs, shape: tuple[int, int], mm: float) -> np.ndarray:
     """Lowest tip height each pixel sees from these runs (BIG where the tool never passes)."""
     rows, cols = shape
-    mm = tp.mm_per_px
     field_ = np.full(rows * cols, BIG, dtype=np.float32)
     for run in runs:
         if len(run) == 0:
@@ -69,7 +68,7 @@ def simulate(relief: Relief, tp: Toolpath, tolerance_mm: float) -> Simulation:
     finish = None
     cuts = []       # per pass: the thickest layer it takes off anywhere (one level: its depth of cut)
     for p in tp.passes:
-        swept = sweep(tip_field(tp, p.runs, shape), p.tool, mm)
+        swept = sweep(tip_field(p.runs, shape, mm), p.tool, mm)
         cuts.append({"tool": p.tool.name, "role": p.role, "direction": p.direction,
                      "removed_mm": round(float(max(0.0, (machined - swept).max())), 3),
                      "stepdown_mm": p.tool.stepdown_mm})

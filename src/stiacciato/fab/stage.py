@@ -89,9 +89,9 @@ def _check_tools(ctx, merged: dict[str, Any], where: Path | None) -> None:
 
 
 # What the stage writes from the same inputs changed (one file per tool, the touch-off message,
-# the step-down refusal, resampling): a program built before must be rebuilt, not kept as up to
+# the step-down refusal, resampling, rest machining): a program built before must be rebuilt, not kept as up to
 # date and sent. Raise it whenever the same inputs would give other G-code.
-FORMAT = 2
+FORMAT = 3
 
 
 def fingerprint(ctx) -> dict[str, Any]:
@@ -218,7 +218,7 @@ def _cnc(ctx, solid: Any, opts: dict[str, Any]) -> tuple[Program, dict[str, Any]
         timings["simulate"] = time.perf_counter() - t0
         section["simulation"] = {**sim.report, "image": SIM_IMAGE}
         heavy = [c for c in sim.report["cuts"]
-                 if c["role"] == "finish" and c["removed_mm"] > c["stepdown_mm"] + cnc.tolerance_mm]
+                 if c["role"] in ("rest", "finish") and c["removed_mm"] > c["stepdown_mm"] + cnc.tolerance_mm]
         if heavy:   # rest machining: where the roughing tool could not reach (inner corners)
             c = max(heavy, key=lambda c: c["removed_mm"])
             section.setdefault("warnings", []).append(

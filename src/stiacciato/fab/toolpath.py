@@ -26,7 +26,8 @@ from ..profiles import Cnc, Tool
 from ..relief.model import Relief
 from .gcode import simplify_flat
 from .model import Pass, Toolpath
-from .tools import compensate, tip_between
+from .simulate import tip_field
+from .tools import compensate, sweep, tip_between
 
 DIRECTIONS = ("x", "y", "both")
 
@@ -131,11 +132,23 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
         if r_deep > rough.flute_length_mm + 1e-6:
             raise StiacciatoError(f"the relief needs roughing {r_deep:.2f} mm deep, beyond the "
                                   f"reach of tool '{rough.name}' ({rough.flute_length_mm:g} mm)")
+        left = np.zeros_like(work)          # the stock after roughing (work Z)
         if r_deep > 0:
             passes.append(_rough(tip_r, work, rough, mm, settings.allowance_mm, tol))
             touch_off = _touch_off(tip_r, passes[-1], mm, finish.diameter_mm + FLOOR_CLEARANCE_MM)
+            if deepest > finish.stepdown_mm + tol:   # else no rest can be needed (left <= 0)
+                # exactly as the roughing file cuts it: the simulation's sweep of its runs
+                left = np.minimum(sweep(tip_field(passes[-1].runs, work.shape, mm), rough, mm),
+                                  left)
         else:
             report["roughing"] = "skipped: nothing to remove beyond the allowance"
+        say("gcode: rest machining", 0.5)
+        rest = _rest(tip_f, work, left, finish, mm, stepover, tol)
+        if rest:
+            passes += rest
+            report["rest"] = (f"{len(rest)} level(s) of {finish.name} where roughing left "
+                              f"more than its {finish.stepdown_mm:g} mm step-down above the "
+                              "finish")
 
     say("gcode: finishing paths", 0.6)
     dirs = ("x", "y") if settings.direction == "both" else (settings.direction,)
@@ -298,36 +311,138 @@ def _rough(tip: np.ndarray, work: np.ndarray, tool: Tool, mm: float, allowance: 
     runs: list[np.ndarray] = []
     prev_level = 0.0
     for lv in levels:
-        zl = np.maximum(tl, np.float32(lv))
         cut = _close_gaps(tl < np.float32(prev_level) - 1e-6, gap_px)
         prev_level = lv
-        if not cut.any():
-            continue
-        pad = np.zeros((cut.shape[0], 1), dtype=bool)
-        edges = np.diff(np.hstack([pad, cut, pad]).astype(np.int8), axis=1)
-        r0, c0 = np.nonzero(edges == 1)
-        r1, c1 = np.nonzero(edges == -1)      # each run is [c0, c1) on line r0 (same order)
+
         def mid_at(k: np.ndarray, c: np.ndarray, lv: float = lv) -> np.ndarray:
             m = tip_between(work, tool, mm, lines[k], c) + np.float32(allowance)
             return np.maximum(m, np.float32(lv))
 
-        samples = _Samples(zl, dp_tol, mid_at)
-        s0, s1 = samples.pixel_first(r0, c0), samples.pixel_last(r1, c1 - 1)
-        keep = simplify_flat(samples.x, samples.z, samples.force(np.concatenate([s0, s1])),
-                             dp_tol)
-        per_line: dict[int, list[np.ndarray]] = {}
-        for r, a, b in zip(r0, s0, s1):
-            sel = np.flatnonzero(keep[a: b + 1]) + a
-            if r % 2:
-                sel = sel[::-1]
-            pts = _to_work(samples.x[sel].astype(np.float64),
-                           np.full(len(sel), lines[r], dtype=np.float64),
-                           samples.z[sel].astype(np.float64), rows, mm)
-            per_line.setdefault(int(r), []).append(_dedupe(pts))
-        for r in sorted(per_line):            # zigzag: odd lines run right to left
-            runs += per_line[r][::-1] if r % 2 else per_line[r]
+        runs += _level_runs(np.maximum(tl, np.float32(lv)), cut, lines, mid_at, dp_tol, rows, mm)
     return Pass(tool=tool, role="rough", direction="x", runs=tuple(runs),
                 stepover_mm=step_px * mm, levels_mm=tuple(round(v, 3) for v in levels))
+
+
+def _rest(tip: np.ndarray, work: np.ndarray, left: np.ndarray, tool: Tool, mm: float,
+          stepover: float, tol: float) -> list[Pass]:
+    """Rest machining: the finishing tool's own step-down levels where roughing left more
+    than its step-down above the finish (beside walls and in gaps the roughing tool is too wide
+    for; on piazza the 3 mm ball would otherwise take 3.6 mm in one pass). One pass per level.
+
+    `left` is the stock as roughing leaves it (the stock top where the roughing tool fits
+    nowhere) and `meet` the tip height where the finishing tool first touches it, so the finish
+    would take `meet - tip` there. Level j runs the finishing scan lines at
+    max(tip, meet - j * stepdown) wherever that is still above the finish: each level, and
+    the finish after the last, then lowers the tool by at most one step-down at every point
+    it visits, and a surface swept by a tool lowered that little loses at most that much.
+    Between neighbouring runs the tool stays down, travelling at `meet` (it touches nothing).
+    """
+    rows = tip.shape[0]
+    d = tool.stepdown_mm
+    # meet - tip never exceeds the thickest stock left within the tool's radius, so all of
+    # this runs on the box round where that exceeds a step-down, grown by two radii: contact
+    # heights are exact within one radius of it, and farther out nothing needs a rest level
+    thick = (left - work) > np.float32(d + tol)
+    if not thick.any():
+        return []
+    r_px = int(np.ceil(tool.diameter_mm / 2.0 / mm)) + 1
+    rr, cc = np.nonzero(thick)
+    r0, c0 = max(int(rr.min()) - 2 * r_px, 0), max(int(cc.min()) - 2 * r_px, 0)
+    box = (slice(r0, int(rr.max()) + 2 * r_px + 1), slice(c0, int(cc.max()) + 2 * r_px + 1))
+    t, w, lf = tip[box], work[box], left[box]
+    near = cv2.dilate(thick[box].astype(np.uint8), np.ones((2 * r_px + 1,) * 2, np.uint8)) > 0
+    meet = np.where(near, compensate(lf, tool, mm), t)
+    excess = meet - t
+    most = float(excess.max())
+    if most <= d + tol:
+        return []
+    step_px = _step_px(stepover, mm)
+    lines = _scan_lines(rows, step_px)              # the finish's lines, those in the box
+    lines = lines[(lines >= r0) & (lines < r0 + t.shape[0])]
+    local = lines - r0
+    tl, ml, el = t[local], meet[local], excess[local]
+    gap_px = int(np.ceil(tool.diameter_mm / mm))
+    passes: list[Pass] = []
+    for j in range(1, int(np.ceil(most / d - 1e-6))):
+        cut = _close_gaps(el > np.float32(j * d), gap_px)
+        if not cut.any():
+            break
+
+        def mid_at(k: np.ndarray, c: np.ndarray, j: int = j) -> np.ndarray:
+            return np.maximum(tip_between(w, tool, mm, local[k], c),
+                              tip_between(lf, tool, mm, local[k], c) - np.float32(j * d))
+
+        zl = np.maximum(tl, ml - np.float32(j * d))
+        runs = _level_runs(zl, cut, lines, mid_at, tol / 2.0, rows, mm, by_patch=True, col0=c0)
+        passes.append(Pass(tool=tool, role="rest", direction="x",
+                           runs=_linked(runs, meet, (r0, c0), rows, mm, 2.0 * tool.diameter_mm),
+                           stepover_mm=step_px * mm, levels_mm=(round(-j * d, 3),)))
+    return passes
+
+
+def _level_runs(zl: np.ndarray, cut: np.ndarray, lines: np.ndarray, mid_at, dp_tol: float,
+                rows: int, mm: float, by_patch: bool = False, col0: int = 0
+                ) -> list[np.ndarray]:
+    """The runs of one level: tip heights `zl` on scan `lines` (rows of the relief's `rows`)
+    where `cut`, columns from `col0`, simplified, zigzag (odd lines right to left);
+    `by_patch`: each connected patch of `cut` in turn, so that runs which follow each other lie
+    side by side. Only the lines and columns `cut` touches are sampled."""
+    if not cut.any():
+        return []
+    patches = (cv2.connectedComponents(cut.astype(np.uint8), connectivity=8)[1]
+               if by_patch else None)
+    sub = np.flatnonzero(cut.any(axis=1))
+    used = np.flatnonzero(cut.any(axis=0))
+    ca, cb = int(used[0]), int(used[-1]) + 1
+    zl, cut = zl[sub, ca:cb], cut[sub, ca:cb]
+
+    def mid_sub(k: np.ndarray, c: np.ndarray) -> np.ndarray:
+        return mid_at(sub[k], c + ca)
+
+    pad = np.zeros((cut.shape[0], 1), dtype=bool)
+    edges = np.diff(np.hstack([pad, cut, pad]).astype(np.int8), axis=1)
+    r0, c0 = np.nonzero(edges == 1)
+    r1, c1 = np.nonzero(edges == -1)      # each run is [c0, c1) on line r0 (same order)
+    samples = _Samples(zl, dp_tol, mid_sub)
+    s0, s1 = samples.pixel_first(r0, c0), samples.pixel_last(r1, c1 - 1)
+    keep = simplify_flat(samples.x, samples.z, samples.force(np.concatenate([s0, s1])), dp_tol)
+    patch = patches[sub[r0], c0 + ca] if patches is not None else np.zeros(len(r0), np.int64)
+    groups: dict[tuple[int, int], list[np.ndarray]] = {}
+    for g, r, a, b in zip(patch, sub[r0], s0, s1):
+        sel = np.flatnonzero(keep[a: b + 1]) + a
+        if r % 2:
+            sel = sel[::-1]
+        pts = _to_work(samples.x[sel].astype(np.float64) + (ca + col0),
+                       np.full(len(sel), lines[r], dtype=np.float64),
+                       samples.z[sel].astype(np.float64), rows, mm)
+        groups.setdefault((int(g), int(r)), []).append(_dedupe(pts))
+    runs: list[np.ndarray] = []
+    for g, r in sorted(groups):
+        runs += groups[g, r][::-1] if r % 2 else groups[g, r]
+    return runs
+
+
+def _linked(runs: list[np.ndarray], free: np.ndarray, origin: tuple[int, int], rows: int,
+            mm: float, reach_mm: float) -> tuple[np.ndarray, ...]:
+    """Join runs whose end and next start are within `reach_mm`: up, across and down at the
+    highest `free` tip height (one the tool may stand at without cutting; its pixel [0, 0] is
+    the relief's `origin`) over the box the move spans, instead of a retract to the safe height,
+    a rapid and a plunge."""
+    if not runs:
+        return ()
+    out = [runs[0]]
+    for run in runs[1:]:
+        a, b = out[-1][-1], run[0]
+        if np.hypot(b[0] - a[0], b[1] - a[1]) > reach_mm:
+            out.append(run)
+            continue
+        ca, cb = sorted(int(np.floor(v[0] / mm)) - origin[1] for v in (a, b))
+        ra, rb = sorted(int(np.floor(rows - 1 - v[1] / mm)) - origin[0] for v in (a, b))
+        box = free[max(ra, 0): rb + 2, max(ca, 0): cb + 2]
+        z = max(float(box.max()), a[2], b[2])
+        hop = np.round(np.array([[a[0], a[1], z], [b[0], b[1], z]]), 3) + 0.0
+        out[-1] = _dedupe(np.vstack([out[-1], hop, run]))
+    return tuple(out)
 
 
 class _Samples:
