@@ -182,7 +182,7 @@ def test_stage_writes_gcode_simulation_image_and_report(tmp_path):
     # takes it in four rest levels of its 1 mm step-down, then finishes
     assert [p["role"] for p in g["passes"]] == ["rough"] + ["rest"] * 4 + ["finish"] * 2
     assert [p["levels_mm"] for p in g["passes"][1:5]] == [[-1.0], [-2.0], [-3.0], [-4.0]]
-    assert "4 level(s) of T2 3 mm ball nose" in g["note"]["rest"]
+    assert g["note"]["rest"].startswith("4 level(s) of T2 3 mm ball nose where the passes")
     cuts = g["simulation"]["cuts"]
     assert cuts[0]["role"] == "rough" and cuts[0]["removed_mm"] > 5.0
     for c in cuts[1:]:                     # no pass of the ball takes more than its step-down
@@ -467,14 +467,24 @@ def slot_relief(mm: float = 0.2) -> Relief:
     return relief(z, mm, 3.0)
 
 
-def test_rest_machining_takes_a_slot_the_roughing_tool_cannot_enter_in_step_downs(tmp_path):
+@pytest.mark.parametrize("direction", ["x", "y", "both"])
+def test_rest_machining_takes_a_slot_the_roughing_tool_cannot_enter_in_step_downs(tmp_path,
+                                                                                   direction):
     rel = slot_relief()
     c = cnc(tool("flat", 6.0), tool("ball", 3.0, stepdown_mm=1.0))
-    tp = toolpath.plan(rel, c)
+    tp = toolpath.plan(rel, c, toolpath.Settings(direction=direction))
     roles = [p.role for p in tp.passes]
-    assert roles == ["rest"] * 4 + ["finish"]       # the flat fits nowhere below the plateau
+    # the flat fits nowhere below the plateau; the rest levels run on the finish's own lines
+    assert roles[:5] == ["rest"] * 4 + ["finish"]
+    first = "x" if direction == "both" else direction
+    assert [p.direction for p in tp.passes[:5]] == [first] * 5
+    if direction == "both":      # the Y finish after X: whatever X left beside the X slot
+        assert all(p.role == "rest" and p.direction == "y" for p in tp.passes[5:-1])
+        assert tp.passes[-1].role == "finish" and tp.passes[-1].direction == "y"
+    else:
+        assert len(roles) == 5
     assert tp.report["roughing"].startswith("skipped")
-    rest = [p for p in tp.passes if p.role == "rest"]
+    rest = [p for p in tp.passes[:4]]
     assert [p.levels_mm for p in rest] == [(-1.0,), (-2.0,), (-3.0,), (-4.0,)]
     assert all(p.tool.name == "ball3" for p in rest)
     # rest runs stay in and over the slots (the ball's radius round them), never on the plateau
@@ -490,6 +500,7 @@ def test_rest_machining_takes_a_slot_the_roughing_tool_cannot_enter_in_step_down
     # neighbouring runs are joined (up, across, down) rather than retracted: few runs a level
     assert len(rest[0].runs) <= 10
     sim = simulate.simulate(rel, tp, c.tolerance_mm)
+    assert len(sim.report["cuts"]) == len(tp.passes)
     cuts = sim.report["cuts"]
     for cut in cuts:
         assert cut["removed_mm"] <= 1.0 + c.tolerance_mm, cut
@@ -501,7 +512,8 @@ def test_rest_machining_takes_a_slot_the_roughing_tool_cannot_enter_in_step_down
     assert [f.name for f in files] == ["relief.gcode"]          # one tool, one file
     text = files[0].read_text()
     assert_grbl(text)
-    assert text.count("\nM0\n") == 0 and "(rest with ball3 3 mm ball along X)" in text
+    assert text.count("\nM0\n") == 0
+    assert f"(rest with ball3 3 mm ball along {first.upper()})" in text
 
 
 def test_no_rest_machining_where_roughing_reaches_everywhere():
@@ -510,3 +522,28 @@ def test_no_rest_machining_where_roughing_reaches_everywhere():
     tp = toolpath.plan(relief(3.0 + bump, 0.2, 3.0), cnc(tool("flat", 6.0), tool("ball", 3.0)))
     assert [p.role for p in tp.passes] == ["rough", "finish"]    # a gentle hill: no walls
     assert "rest" not in tp.report
+
+
+def test_the_second_finishing_direction_gets_rest_levels_for_what_the_first_left(monkeypatch):
+    """Along a wall 15 degrees off X, the X finish leaves a fillet the Y finish would take
+    2 mm thick in one pass; rest levels on the Y lines take it in step-downs first."""
+    mm = 0.15
+    yy, xx = np.mgrid[0: int(30 / mm), 0: int(40 / mm)] * mm
+    z = np.full(yy.shape, 3.0, np.float32)
+    z[(yy - 5) > np.tan(np.radians(15)) * (xx - 10)] += 3.5
+    rel = relief(z, mm, 3.0)
+    c = cnc(tool("flat", 6.0), tool("ball", 3.0, stepdown_mm=1.0))
+
+    def cuts(tp):
+        return [(p.role, p.direction, cut["removed_mm"]) for p, cut in
+                zip(tp.passes, simulate.simulate(rel, tp, c.tolerance_mm).report["cuts"])]
+
+    tp = toolpath.plan(rel, c, toolpath.Settings(direction="both"))
+    got = cuts(tp)
+    assert [(r, d) for r, d, _ in got if r == "rest"] == [("rest", "x")] * 3 + [("rest", "y")] * 2
+    assert all(m <= 1.0 + c.tolerance_mm for r, _, m in got if r != "rough"), got
+    assert got[-1][:2] == ("finish", "y")
+    # without the Y levels, the Y finish would take more than twice its step-down
+    real = toolpath._rest
+    monkeypatch.setattr(toolpath, "_rest", lambda *a, **k: [] if a[-1] == "y" else real(*a, **k))
+    assert cuts(toolpath.plan(rel, c, toolpath.Settings(direction="both")))[-1][2] > 2.0

@@ -132,28 +132,33 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
         if r_deep > rough.flute_length_mm + 1e-6:
             raise StiacciatoError(f"the relief needs roughing {r_deep:.2f} mm deep, beyond the "
                                   f"reach of tool '{rough.name}' ({rough.flute_length_mm:g} mm)")
-        left = np.zeros_like(work)          # the stock after roughing (work Z)
+    # no pass may take more than a step-down; none can where the whole depth is less
+    rest_needed = rough is not None and deepest > finish.stepdown_mm + tol
+    left = np.zeros_like(work)              # the stock before the finish (work Z)
+    if rough is not None:
         if r_deep > 0:
             passes.append(_rough(tip_r, work, rough, mm, settings.allowance_mm, tol))
             touch_off = _touch_off(tip_r, passes[-1], mm, finish.diameter_mm + FLOOR_CLEARANCE_MM)
-            if deepest > finish.stepdown_mm + tol:   # else no rest can be needed (left <= 0)
-                # exactly as the roughing file cuts it: the simulation's sweep of its runs
-                left = np.minimum(sweep(tip_field(passes[-1].runs, work.shape, mm), rough, mm),
-                                  left)
+            if rest_needed:     # exactly as the roughing file cuts it: the simulation's sweep
+                left = np.minimum(_swept(passes[-1], work.shape, mm), left)
         else:
             report["roughing"] = "skipped: nothing to remove beyond the allowance"
-        say("gcode: rest machining", 0.5)
-        rest = _rest(tip_f, work, left, finish, mm, stepover, tol)
-        if rest:
-            passes += rest
-            report["rest"] = (f"{len(rest)} level(s) of {finish.name} where roughing left "
-                              f"more than its {finish.stepdown_mm:g} mm step-down above the "
-                              "finish")
 
     say("gcode: finishing paths", 0.6)
     dirs = ("x", "y") if settings.direction == "both" else (settings.direction,)
-    for d in dirs:
+    levels = 0
+    for k, d in enumerate(dirs):
+        if rest_needed:
+            if k:               # what the finish along the first direction left (Y after X)
+                left = np.minimum(_swept(passes[-1], work.shape, mm), left)
+            # rest levels on this finish's own scan lines: the step-down bound holds per line
+            rest = _rest(tip_f, work, left, finish, mm, stepover, tol, d)
+            passes += rest
+            levels += len(rest)
         passes.append(_finish(tip_f, work, finish, mm, stepover, d, tol / 2.0))
+    if levels:
+        report["rest"] = (f"{levels} level(s) of {finish.name} where the passes before left "
+                          f"more than its {finish.stepdown_mm:g} mm step-down above the finish")
     tp = Toolpath(passes=tuple(passes), mm_per_px=mm, shape=(rows, cols), z_top_mm=z_top,
                   stock_mm=(round(width, 3), round(height, 3), cnc.stock_thickness_mm),
                   safe_z_mm=cnc.safe_z_mm, report=report, touch_off_mm=touch_off)
@@ -323,19 +328,27 @@ def _rough(tip: np.ndarray, work: np.ndarray, tool: Tool, mm: float, allowance: 
                 stepover_mm=step_px * mm, levels_mm=tuple(round(v, 3) for v in levels))
 
 
+def _swept(p: Pass, shape: tuple[int, int], mm: float) -> np.ndarray:
+    """The surface a pass leaves of the stock (work Z), as the simulated cut sweeps it."""
+    return sweep(tip_field(p.runs, shape, mm), p.tool, mm)
+
+
 def _rest(tip: np.ndarray, work: np.ndarray, left: np.ndarray, tool: Tool, mm: float,
-          stepover: float, tol: float) -> list[Pass]:
+          stepover: float, tol: float, direction: str = "x") -> list[Pass]:
     """Rest machining: the finishing tool's own step-down levels where roughing left more
     than its step-down above the finish (beside walls and in gaps the roughing tool is too wide
     for; on piazza the 3 mm ball would otherwise take 3.6 mm in one pass). One pass per level.
 
-    `left` is the stock as roughing leaves it (the stock top where the roughing tool fits
-    nowhere) and `meet` the tip height where the finishing tool first touches it, so the finish
+    `left` is the stock as the passes before leave it (roughing, or the stock top where the
+    roughing tool fits nowhere; for the second of two finishing directions, the first as well:
+    beside a wall along X the X finish leaves more than the Y finish may take in one pass)
+    and `meet` the tip height where the finishing tool first touches it, so the finish
     would take `meet - tip` there. Level j runs the finishing scan lines at
     max(tip, meet - j * stepdown) wherever that is still above the finish: each level, and
     the finish after the last, then lowers the tool by at most one step-down at every point
     it visits, and a surface swept by a tool lowered that little loses at most that much.
     Between neighbouring runs the tool stays down, travelling at `meet` (it touches nothing).
+    The levels run along `direction`, on the scan lines of the finish that follows them.
     """
     rows = tip.shape[0]
     d = tool.stepdown_mm
@@ -357,10 +370,13 @@ def _rest(tip: np.ndarray, work: np.ndarray, left: np.ndarray, tool: Tool, mm: f
     if most <= d + tol:
         return []
     step_px = _step_px(stepover, mm)
-    lines = _scan_lines(rows, step_px)              # the finish's lines, those in the box
-    lines = lines[(lines >= r0) & (lines < r0 + t.shape[0])]
-    local = lines - r0
-    tl, ml, el = t[local], meet[local], excess[local]
+    across = direction == "y"               # lines are columns: work on the transposed box
+    g_t, g_w, g_l, g_m, g_e = ((a.T if across else a) for a in (t, w, lf, meet, excess))
+    first, along0 = (c0, r0) if across else (r0, c0)
+    lines = _scan_lines(tip.shape[1] if across else rows, step_px)   # the finish's own
+    lines = lines[(lines >= first) & (lines < first + g_t.shape[0])]
+    local = lines - first
+    tl, ml, el = g_t[local], g_m[local], g_e[local]
     gap_px = int(np.ceil(tool.diameter_mm / mm))
     passes: list[Pass] = []
     for j in range(1, int(np.ceil(most / d - 1e-6))):
@@ -369,24 +385,25 @@ def _rest(tip: np.ndarray, work: np.ndarray, left: np.ndarray, tool: Tool, mm: f
             break
 
         def mid_at(k: np.ndarray, c: np.ndarray, j: int = j) -> np.ndarray:
-            return np.maximum(tip_between(w, tool, mm, local[k], c),
-                              tip_between(lf, tool, mm, local[k], c) - np.float32(j * d))
+            return np.maximum(tip_between(g_w, tool, mm, local[k], c),
+                              tip_between(g_l, tool, mm, local[k], c) - np.float32(j * d))
 
         zl = np.maximum(tl, ml - np.float32(j * d))
-        runs = _level_runs(zl, cut, lines, mid_at, tol / 2.0, rows, mm, by_patch=True, col0=c0)
-        passes.append(Pass(tool=tool, role="rest", direction="x",
+        runs = _level_runs(zl, cut, lines, mid_at, tol / 2.0, rows, mm, by_patch=True,
+                           col0=along0, across=across)
+        passes.append(Pass(tool=tool, role="rest", direction=direction,
                            runs=_linked(runs, meet, (r0, c0), rows, mm, 2.0 * tool.diameter_mm),
                            stepover_mm=step_px * mm, levels_mm=(round(-j * d, 3),)))
     return passes
 
 
 def _level_runs(zl: np.ndarray, cut: np.ndarray, lines: np.ndarray, mid_at, dp_tol: float,
-                rows: int, mm: float, by_patch: bool = False, col0: int = 0
-                ) -> list[np.ndarray]:
-    """The runs of one level: tip heights `zl` on scan `lines` (rows of the relief's `rows`)
-    where `cut`, columns from `col0`, simplified, zigzag (odd lines right to left);
-    `by_patch`: each connected patch of `cut` in turn, so that runs which follow each other lie
-    side by side. Only the lines and columns `cut` touches are sampled."""
+                rows: int, mm: float, by_patch: bool = False, col0: int = 0,
+                across: bool = False) -> list[np.ndarray]:
+    """The runs of one level: tip heights `zl` on scan `lines` (rows of the relief's `rows`;
+    columns if `across`) where `cut`, samples along them from `col0`, simplified, zigzag (odd
+    lines backwards); `by_patch`: each connected patch of `cut` in turn, so that runs which
+    follow each other lie side by side. Only the lines and columns `cut` touches are sampled."""
     if not cut.any():
         return []
     patches = (cv2.connectedComponents(cut.astype(np.uint8), connectivity=8)[1]
@@ -412,8 +429,9 @@ def _level_runs(zl: np.ndarray, cut: np.ndarray, lines: np.ndarray, mid_at, dp_t
         sel = np.flatnonzero(keep[a: b + 1]) + a
         if r % 2:
             sel = sel[::-1]
-        pts = _to_work(samples.x[sel].astype(np.float64) + (ca + col0),
-                       np.full(len(sel), lines[r], dtype=np.float64),
+        along = samples.x[sel].astype(np.float64) + (ca + col0)
+        line = np.full(len(sel), lines[r], dtype=np.float64)
+        pts = _to_work(*((line, along) if across else (along, line)),
                        samples.z[sel].astype(np.float64), rows, mm)
         groups.setdefault((int(g), int(r)), []).append(_dedupe(pts))
     runs: list[np.ndarray] = []
