@@ -181,7 +181,7 @@ def test_stage_writes_gcode_simulation_image_and_report(tmp_path):
     # beside the box's walls the 6 mm flat leaves a strip over 4 mm thick: the 3 mm ball
     # takes it in four rest levels of its 1 mm step-down, then finishes
     assert [p["role"] for p in g["passes"]] == ["rough"] + ["rest"] * 4 + ["finish"] * 2
-    assert [p["levels_mm"] for p in g["passes"][1:5]] == [[-1.0], [-2.0], [-3.0], [-4.0]]
+    assert [p["below_stock_mm"] for p in g["passes"][1:5]] == [[1.0], [2.0], [3.0], [4.0]]
     assert g["note"]["rest"].startswith("4 level(s) of T2 3 mm ball nose where the passes")
     cuts = g["simulation"]["cuts"]
     assert cuts[0]["role"] == "rough" and cuts[0]["removed_mm"] > 5.0
@@ -343,20 +343,48 @@ def test_a_part_that_fits_only_turned_is_milled_turned(tmp_path):
     assert not stage.run(upright, SimpleNamespace(relief=portrait))[1]["gcode"]["turned_90"]
 
 
-def test_without_roughing_the_finishing_tool_may_not_cut_deeper_than_its_step_down():
-    """--no-rough on a deep relief had the ball slot 7.8 mm deep at full feed in one pass."""
+@pytest.mark.parametrize("settings", [toolpath.Settings(rough=False), toolpath.Settings()])
+def test_without_roughing_the_finishing_tool_takes_the_depth_in_step_downs(settings):
+    """--no-rough on a deep relief (or a profile with only a ball) had the ball slot 7.8 mm deep
+    at full feed in one pass: it now steps down from the stock top, as rest machining does."""
     deep = dome_and_box()
-    with pytest.raises(StiacciatoError, match=r"with roughing off, the finishing tool '\w+' "
-                                              r"would cut [\d.]+ mm deep .* step-down \(2 mm\)"):
-        toolpath.plan(deep, cnc(tool("ball", 3.0)), toolpath.Settings(rough=False))
-    with pytest.raises(StiacciatoError, match="the profile has no roughing tool"):
-        toolpath.plan(deep, cnc(tool("ball", 3.0)), toolpath.Settings())
-    tp = toolpath.plan(deep, cnc(tool("ball", 3.0, stepdown_mm=50.0)), toolpath.Settings(rough=False))
-    assert [p.role for p in tp.passes] == ["finish"]
-    # after roughing, the allowance is what the finish cuts in one pass
+    c = cnc(tool("ball", 3.0))                             # step-down 2 mm; the box is 5.3 deep
+    tp = toolpath.plan(deep, c, settings)
+    assert [p.role for p in tp.passes] == ["rest", "rest", "finish"]
+    assert [p.levels_mm for p in tp.passes[:2]] == [(-2.0,), (-4.0,)]
+    assert "a flat end mill roughing first would be much faster" in tp.report["no_roughing"]
+    sim = simulate.simulate(deep, tp, c.tolerance_mm)
+    assert all(cut["removed_mm"] <= 2.0 + c.tolerance_mm for cut in sim.report["cuts"])
+    assert sim.report["cuts"][0]["removed_mm"] > 1.9          # each level its share
+    assert sim.report["max_gouge_mm"] <= c.tolerance_mm
+    # a shallow enough relief is finished in one pass
+    tp = toolpath.plan(deep, cnc(tool("ball", 3.0, stepdown_mm=50.0)), settings)
+    assert [p.role for p in tp.passes] == ["finish"] and "no_roughing" not in tp.report
+
+
+def test_the_allowance_is_refused_deeper_than_the_finishing_step_down():
     with pytest.raises(StiacciatoError, match=r"allowance \(4 mm\) is more than the finishing "
                                               r"tool 'ball3' may cut in one pass"):
-        toolpath.plan(deep, cnc(), toolpath.Settings(allowance_mm=4.0))
+        toolpath.plan(dome_and_box(), cnc(), toolpath.Settings(allowance_mm=4.0))
+
+
+def test_a_pocket_the_roughing_tool_fits_only_between_its_scan_lines():
+    """A pocket 6.2 mm wide: the 6 mm flat fits on one or two pixel rows, none of them its
+    scan lines. Planning crashed in the touch-off search on a roughing pass with no runs."""
+    c = cnc(tool("flat", 6.0), tool("ball", 3.0, stepdown_mm=1.0))
+    for top in range(40, 52):
+        z = np.full((150, 200), 10.0, np.float32)
+        z[top: top + 31, 40:160] = 7.0
+        rel = relief(z, 0.2, 3.0)
+        tp = toolpath.plan(rel, c)
+        if tp.passes[0].role != "rough":
+            assert tp.report["roughing"] == ("skipped: the roughing tool fits on none of its "
+                                             "scan lines")
+            assert tp.touch_off_mm is None
+        sim = simulate.simulate(rel, tp, c.tolerance_mm)
+        assert all(cut["removed_mm"] <= 1.0 + c.tolerance_mm
+                   for cut in sim.report["cuts"] if cut["role"] != "rough")
+        assert sim.report["max_gouge_mm"] <= c.tolerance_mm
 
 
 def test_a_coarse_heightmap_is_resampled_to_the_finishing_step_over(tmp_path):
@@ -448,14 +476,13 @@ def test_a_floor_patch_is_one_the_roughing_really_cut_down_to(tmp_path):
 def test_without_rest_machining_the_build_warns_of_the_heavy_finish(tmp_path, monkeypatch):
     """The simulated cut stays the judge: were rest machining to leave a thick strip, the
     build says where the finish cuts deeper than its step-down."""
-    monkeypatch.setattr(toolpath, "_rest", lambda *a, **k: [])
+    monkeypatch.setattr(toolpath, "_rest", lambda *a, **k: ([], None))
     ctx = fake_ctx(tmp_path, "grbl-router")
     _, section = stage.run(ctx, SimpleNamespace(relief=dome_and_box()))
     g = section["gcode"]
     assert [p["role"] for p in g["passes"]] == ["rough", "finish"]
     assert g["simulation"]["cuts"][1]["removed_mm"] > 2.0
-    assert any("cuts up to" in w and "where the roughing tool could not reach" in w
-               for w in g["warnings"])
+    assert any(w.startswith("a finish pass with T2 3 mm ball nose cuts up to") for w in g["warnings"])
 
 
 def slot_relief(mm: float = 0.2) -> Relief:
@@ -545,5 +572,58 @@ def test_the_second_finishing_direction_gets_rest_levels_for_what_the_first_left
     assert got[-1][:2] == ("finish", "y")
     # without the Y levels, the Y finish would take more than twice its step-down
     real = toolpath._rest
-    monkeypatch.setattr(toolpath, "_rest", lambda *a, **k: [] if a[-1] == "y" else real(*a, **k))
+    monkeypatch.setattr(toolpath, "_rest", lambda *a, **k: ([], None) if a[-1] == "y" else real(*a, **k))
     assert cuts(toolpath.plan(rel, c, toolpath.Settings(direction="both")))[-1][2] > 2.0
+
+
+def test_the_build_warns_when_the_ball_takes_the_whole_depth(tmp_path):
+    ctx = fake_ctx(tmp_path, "grbl-router", options={"rough": False})
+    _, section = stage.run(ctx, SimpleNamespace(relief=dome_and_box()))
+    g = section["gcode"]
+    assert g["files"] == ["relief.gcode"] and g["passes"][0]["role"] == "rest"
+    assert any("a flat end mill roughing first would be much faster" in w for w in g["warnings"])
+    assert not any("cuts up to" in w for w in g["warnings"])
+
+
+def ball_cuts(rel, c, **settings):
+    tp = toolpath.plan(rel, c, toolpath.Settings(**settings))
+    sim = simulate.simulate(rel, tp, c.tolerance_mm)
+    assert sim.report["max_gouge_mm"] <= c.tolerance_mm
+    return tp, [cut["removed_mm"] for cut in sim.report["cuts"] if cut["role"] != "rough"]
+
+
+@pytest.mark.parametrize("direction", ["y", "both"])
+def test_rows_between_the_scan_lines_get_no_thicker_cut(direction):
+    """At 0.1 mm pixels the 0.3 mm step-over leaves two rows between scan lines: beside a slot
+    along X they hold a sliver 4 mm tall that a Y finish took in one pass (3.7-4.0 mm)."""
+    z = np.full((200, 250), 12.0, np.float32)
+    z[80:120, 30:220] = 7.0                        # 4 mm wide, 5 mm deep, along X
+    c = cnc(tool("flat", 6.0), tool("ball", 3.0, stepdown_mm=1.0))
+    _, cuts = ball_cuts(relief(z, 0.1, 3.0), c, direction=direction)
+    assert max(cuts) <= 1.0 + c.tolerance_mm, cuts
+
+
+def test_the_finish_s_links_along_the_edge_take_no_more_than_a_step_down():
+    """A slot open at the relief's edge: the finish steps from line to line along the edge,
+    over rows no rest level visited (1.17 mm in one pass at a 1.5 mm step-over, before)."""
+    z = np.full((160, 200), 12.0, np.float32)
+    z[60:110, 0:120] = 7.0
+    c = cnc(tool("flat", 6.0), tool("ball", 3.0, stepdown_mm=1.0))
+    _, cuts = ball_cuts(relief(z, 0.1, 3.0), c, stepover_mm=1.5)
+    assert max(cuts) <= 1.0 + c.tolerance_mm, cuts
+
+
+def test_rest_levels_stay_down_between_runs_however_deep():
+    """A pocket 11.5 mm deep: each level's runs are chained round the walls and joined just
+    over the stock the level before left, not climbing back to the roughed stock (which made
+    the deepest levels' links rise 10 mm and more each, 52 minutes of rest machining)."""
+    z = np.full((200, 250), 12.0, np.float32)
+    z[50:150, 50:200] = 0.5
+    c = cnc(tool("flat", 6.0), tool("ball", 3.0, stepdown_mm=1.0))
+    tp, cuts = ball_cuts(relief(z, 0.2, 0.5), c)
+    assert max(cuts) <= 1.0 + c.tolerance_mm
+    rest = [p for p in tp.passes if p.role == "rest"]
+    assert len(rest) == 11 and all(len(p.runs) <= 4 for p in rest)
+    climbs = [sum(float(np.clip(np.diff(r[:, 2]), 0, None).sum()) for r in p.runs) for p in rest]
+    assert max(climbs) < 2.0 * climbs[0], climbs
+    assert sum(stage._pass_time(p, 5.0, 3000.0)[1] for p in rest) < 1200      # 3090 s before

@@ -20,7 +20,7 @@ from ..fab.info import DEFAULT_RAPID_MM_MIN, hms, info
               help="CNC finishing step-over in mm (default: the tool's).")
 @click.option("--allowance", "allowance_mm", type=float, default=None,
               help="Stock the CNC roughing leaves for the finish, mm (default 0.3).")
-@click.option("--no-rough", is_flag=True, help="CNC: finish only, no roughing pass.")
+@click.option("--no-rough", is_flag=True, help="CNC: no roughing tool; the finishing tool steps down through the depth.")
 @click.option("--split-tools/--one-file", default=None,
               help="CNC: one file per tool (the default when the tool changes: GRBL cannot be "
                    "re-zeroed at an M0), or one file with an M0 pause at each tool change.")

@@ -26,8 +26,8 @@ class Pass:
     direction: str                 # x | y (scan lines along X or along Y)
     runs: tuple[np.ndarray, ...]
     stepover_mm: float             # effective (a whole number of pixels, never above the asked)
-    levels_mm: tuple[float, ...] = ()  # roughing: step-down levels (Z); rest: depths below
-    # the stock roughing left; empty when finishing
+    levels_mm: tuple[float, ...] = ()  # roughing: its step-down levels (work Z); rest: how
+    # far below where the tool first meets the stock left (-1, -2, ...); empty when finishing
 
 
 @dataclass(frozen=True)

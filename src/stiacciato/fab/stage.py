@@ -203,6 +203,8 @@ def _cnc(ctx, solid: Any, opts: dict[str, Any]) -> tuple[Program, dict[str, Any]
     files = gcode_mod.write(tp, ctx.stage_dir, title, opts.get("split_tools"), cnc.spinup_s)
     timings["write"] = time.perf_counter() - t0
     section = cnc_report(tp, files, rapid)
+    if "no_roughing" in tp.report:
+        section.setdefault("warnings", []).append(tp.report["no_roughing"])
     section["turned_90"] = turn
     if refined:
         section["resampled"] = refined
@@ -217,14 +219,14 @@ def _cnc(ctx, solid: Any, opts: dict[str, Any]) -> tuple[Program, dict[str, Any]
         sim_mod.write_png(ctx.stage_dir / SIM_IMAGE, sim, tp.mm_per_px)
         timings["simulate"] = time.perf_counter() - t0
         section["simulation"] = {**sim.report, "image": SIM_IMAGE}
-        heavy = [c for c in sim.report["cuts"]
-                 if c["role"] in ("rest", "finish") and c["removed_mm"] > c["stepdown_mm"] + cnc.tolerance_mm]
-        if heavy:   # rest machining: where the roughing tool could not reach (inner corners)
+        heavy = [c for c in sim.report["cuts"] if c["role"] != "rough"
+                 and c["removed_mm"] > c["stepdown_mm"] + cnc.tolerance_mm]
+        if heavy:   # rest machining prevents it; the simulated cut stays the judge
             c = max(heavy, key=lambda c: c["removed_mm"])
             section.setdefault("warnings", []).append(
-                f"the finish with {c['tool']} cuts up to {c['removed_mm']:g} mm deep in one pass "
-                f"(its step-down is {c['stepdown_mm']:g} mm) where the roughing tool could not "
-                "reach, beside walls and in narrow gaps: watch the first minutes, or feed slower")
+                f"a {c['role']} pass with {c['tool']} cuts up to {c['removed_mm']:g} mm deep in "
+                f"one pass (its step-down is {c['stepdown_mm']:g} mm): watch the first minutes, "
+                "or feed slower")
         if not sim.report["gouges_within_tolerance"]:
             raise StiacciatoError(f"the simulated cut gouges {sim.report['max_gouge_mm']:.3f} mm "
                                   f"into the relief, beyond the tolerance "
@@ -273,7 +275,8 @@ def cnc_report(tp: Toolpath, files: list[Path], rapid: float) -> dict[str, Any]:
         passes.append({
             "tool": p.tool.name, "shape": p.tool.shape, "diameter_mm": p.tool.diameter_mm,
             "role": p.role, "direction": p.direction, "stepover_mm": round(p.stepover_mm, 4),
-            "levels_mm": list(p.levels_mm), "runs": len(p.runs),
+            **({"below_stock_mm": [-v for v in p.levels_mm]} if p.role == "rest" else
+               {"levels_mm": list(p.levels_mm)}), "runs": len(p.runs),
             "points": int(sum(len(r) for r in p.runs)), "cut_length_mm": round(length, 1),
             "time_s": round(secs, 1), "feed_mm_min": p.tool.feed_mm_min,
             "spindle_rpm": p.tool.spindle_rpm})

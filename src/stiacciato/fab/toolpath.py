@@ -9,7 +9,9 @@ Frames: work X0 Y0 is the relief's lower-left corner (relief/model.py), Z0 the s
 with the relief's highest point; the stock's extra thickness stays at the back. Finishing runs
 one continuous zigzag; the step from one line to the next climbs to the highest tip height
 along that edge segment so it never cuts the target. Roughing cuts each level only where the
-level removes material and leaves `allowance_mm` on the surface.
+level removes material and leaves `allowance_mm` on the surface. Where the stock left is still
+thicker than the finishing tool's step-down (beside walls, in gaps the roughing tool is too
+wide for, everywhere without roughing), rest machining steps the finishing tool down first.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from ..relief.model import Relief
 from .gcode import simplify_flat
 from .model import Pass, Toolpath
 from .simulate import tip_field
-from .tools import compensate, sweep, tip_between
+from .tools import compensate, profile_mm, sweep, tip_at, tip_between
 
 DIRECTIONS = ("x", "y", "both")
 
@@ -132,30 +134,39 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
         if r_deep > rough.flute_length_mm + 1e-6:
             raise StiacciatoError(f"the relief needs roughing {r_deep:.2f} mm deep, beyond the "
                                   f"reach of tool '{rough.name}' ({rough.flute_length_mm:g} mm)")
-    # no pass may take more than a step-down; none can where the whole depth is less
-    rest_needed = rough is not None and deepest > finish.stepdown_mm + tol
+    # no pass of the finishing tool may take more than its step-down (rest machining below);
+    # none can where the whole depth is less
+    rest_needed = deepest > finish.stepdown_mm + tol / 2.0
     left = np.zeros_like(work)              # the stock before the finish (work Z)
     if rough is not None:
-        if r_deep > 0:
-            passes.append(_rough(tip_r, work, rough, mm, settings.allowance_mm, tol))
-            touch_off = _touch_off(tip_r, passes[-1], mm, finish.diameter_mm + FLOOR_CLEARANCE_MM)
+        rp = _rough(tip_r, work, rough, mm, settings.allowance_mm, tol) if r_deep > 0 else None
+        if rp is not None and rp.runs:
+            passes.append(rp)
+            touch_off = _touch_off(tip_r, rp, mm, finish.diameter_mm + FLOOR_CLEARANCE_MM)
             if rest_needed:     # exactly as the roughing file cuts it: the simulation's sweep
-                left = np.minimum(_swept(passes[-1], work.shape, mm), left)
+                left = np.minimum(_swept(rp, work.shape, mm), left)
         else:
-            report["roughing"] = "skipped: nothing to remove beyond the allowance"
+            report["roughing"] = ("skipped: nothing to remove beyond the allowance" if rp is None
+                                  else "skipped: the roughing tool fits on none of its scan "
+                                       "lines")
+    elif rest_needed:
+        report["no_roughing"] = (f"the finishing tool takes all {deepest:.2f} mm in step-downs "
+                                 f"of {finish.stepdown_mm:g} mm over the whole relief: a flat end "
+                                 "mill roughing first would be much faster")
 
     say("gcode: finishing paths", 0.6)
     dirs = ("x", "y") if settings.direction == "both" else (settings.direction,)
     levels = 0
     for k, d in enumerate(dirs):
+        stock = None
         if rest_needed:
             if k:               # what the finish along the first direction left (Y after X)
                 left = np.minimum(_swept(passes[-1], work.shape, mm), left)
             # rest levels on this finish's own scan lines: the step-down bound holds per line
-            rest = _rest(tip_f, work, left, finish, mm, stepover, tol, d)
+            rest, stock = _rest(tip_f, work, left, finish, mm, stepover, tol, d)
             passes += rest
             levels += len(rest)
-        passes.append(_finish(tip_f, work, finish, mm, stepover, d, tol / 2.0))
+        passes.append(_finish(tip_f, work, finish, mm, stepover, d, tol / 2.0, stock))
     if levels:
         report["rest"] = (f"{levels} level(s) of {finish.name} where the passes before left "
                           f"more than its {finish.stepdown_mm:g} mm step-down above the finish")
@@ -166,19 +177,10 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
 
 
 def _check_engagement(deepest: float, rough: Tool | None, finish: Tool, s: Settings) -> None:
-    """Refuse what makes the finishing tool cut deeper than its step-down everywhere: all of
-    the relief's depth without roughing (`--no-rough` on piazza had the 3 mm ball slot 7.8 mm
-    deep at full feed), an allowance deeper than it after roughing. Where the roughing tool
-    cannot reach (beside walls) the finish still cuts deeper locally; the simulated cut
-    measures that and the build warns (fab/stage.py)."""
+    """Refuse an allowance deeper than the finishing tool's step-down: the finish would take it
+    in one pass over the whole relief. Thicker stock anywhere else (beside walls roughing
+    cannot reach, or all of it without roughing) gets rest levels (`_rest`)."""
     limit = finish.stepdown_mm + 1e-6
-    if rough is None and deepest > limit:
-        why = "with roughing off," if not s.rough else "the profile has no roughing tool, so"
-        raise StiacciatoError(
-            f"{why} the finishing tool '{finish.name}' would cut {deepest:.2f} mm deep into "
-            f"uncut stock in one pass, more than its step-down ({finish.stepdown_mm:g} mm): "
-            "rough first (drop --no-rough / rough = false, or give the profile a role = "
-            "\"rough\" flat end mill), or make the relief shallower")
     if rough is not None and s.allowance_mm > limit and deepest > limit:
         raise StiacciatoError(
             f"the allowance ({s.allowance_mm:g} mm) is more than the finishing tool "
@@ -259,14 +261,27 @@ def _scan_lines(n: int, step_px: int) -> np.ndarray:
 
 
 def _finish(tip: np.ndarray, work: np.ndarray, tool: Tool, mm: float, stepover: float,
-            direction: str, tol: float) -> Pass:
-    """One continuous zigzag along X (rows) or Y (columns), links climbing over the edge."""
+            direction: str, tol: float, stock: np.ndarray | None = None) -> Pass:
+    """One continuous zigzag along X (rows) or Y (columns), links climbing over the edge.
+
+    `stock`: an upper bound of the stock rest machining leaves (`_rest`). The links along the
+    edge cross rows no rest level visited, so they stay high enough there to take at most a
+    step-down of it.
+    """
     rows = tip.shape[0]
     grid = tip if direction == "x" else tip.T          # lines are the rows of `grid`
     surface = work if direction == "x" else work.T
     step_px = _step_px(stepover, mm)
     lines = _scan_lines(grid.shape[0], step_px)
     zl = grid[lines]
+    floor = None                                       # per link: the lowest it may cross at
+    if stock is not None and len(lines) > 1:
+        edges = np.where(np.arange(len(lines) - 1) % 2, 0, grid.shape[1] - 1)
+        rr = np.concatenate([np.arange(a, b + 1) for a, b in zip(lines[:-1], lines[1:])])
+        cc = np.repeat(edges, np.diff(lines) + 1)
+        lim = tip_at(stock if direction == "x" else stock.T, tool, mm, rr, cc)
+        floor = np.maximum.reduceat(lim, np.concatenate([[0], np.cumsum(np.diff(lines) + 1)[:-1]]))
+        floor -= np.float32(tool.stepdown_mm)
     def mid_at(k: np.ndarray, c: np.ndarray) -> np.ndarray:
         return tip_between(surface, tool, mm, lines[k], c)
 
@@ -285,6 +300,8 @@ def _finish(tip: np.ndarray, work: np.ndarray, tool: Tool, mm: float, stepover: 
             edge = int(cols_k[-1])
             nxt = lines[k + 1]
             z_link = float(grid[li: nxt + 1, edge].max())
+            if floor is not None:
+                z_link = max(z_link, float(floor[k]))
             link = np.array([[edge, li, z_link], [edge, nxt, z_link]], dtype=np.float64)
             line_pts = np.vstack([line_pts, link])
         chunks.append(line_pts)
@@ -334,30 +351,33 @@ def _swept(p: Pass, shape: tuple[int, int], mm: float) -> np.ndarray:
 
 
 def _rest(tip: np.ndarray, work: np.ndarray, left: np.ndarray, tool: Tool, mm: float,
-          stepover: float, tol: float, direction: str = "x") -> list[Pass]:
-    """Rest machining: the finishing tool's own step-down levels where roughing left more
+          stepover: float, tol: float, direction: str = "x"
+          ) -> tuple[list[Pass], np.ndarray | None]:
+    """Rest machining: the finishing tool's own step-down levels wherever the stock left is more
     than its step-down above the finish (beside walls and in gaps the roughing tool is too wide
-    for; on piazza the 3 mm ball would otherwise take 3.6 mm in one pass). One pass per level.
+    for; on piazza the 3 mm ball would otherwise take 3.6 mm in one pass). One pass per level,
+    and an upper bound of the stock they leave, for the finish's links (None if no level).
 
-    `left` is the stock as the passes before leave it (roughing, or the stock top where the
-    roughing tool fits nowhere; for the second of two finishing directions, the first as well:
-    beside a wall along X the X finish leaves more than the Y finish may take in one pass)
-    and `meet` the tip height where the finishing tool first touches it, so the finish
-    would take `meet - tip` there. Level j runs the finishing scan lines at
+    `left` is the stock as the passes before leave it (roughing; the stock top where there is
+    none or the roughing tool fits nowhere; for the second of two finishing directions, the
+    first as well: beside a wall along X the X finish leaves more than the Y finish may take in
+    one pass) and `meet` the tip height where the finishing tool first touches it, so the finish
+    would take `meet - tip` there. Level j runs the finish's own scan lines at
     max(tip, meet - j * stepdown) wherever that is still above the finish: each level, and
     the finish after the last, then lowers the tool by at most one step-down at every point
-    it visits, and a surface swept by a tool lowered that little loses at most that much.
-    Between neighbouring runs the tool stays down, travelling at `meet` (it touches nothing).
-    The levels run along `direction`, on the scan lines of the finish that follows them.
+    it visits, and a surface swept by a tool lowered that little loses at most that much
+    (plus the simplification's tolerance). Between nearby runs the tool stays down, crossing
+    at a height clear of the stock the level before left (`_linked`).
     """
     rows = tip.shape[0]
     d = tool.stepdown_mm
+    slack = np.float32(d + tol / 2.0)       # the finish's own simplification adds tol / 2
     # meet - tip never exceeds the thickest stock left within the tool's radius, so all of
     # this runs on the box round where that exceeds a step-down, grown by two radii: contact
     # heights are exact within one radius of it, and farther out nothing needs a rest level
-    thick = (left - work) > np.float32(d + tol)
+    thick = (left - work) > slack
     if not thick.any():
-        return []
+        return [], None
     r_px = int(np.ceil(tool.diameter_mm / 2.0 / mm)) + 1
     rr, cc = np.nonzero(thick)
     r0, c0 = max(int(rr.min()) - 2 * r_px, 0), max(int(cc.min()) - 2 * r_px, 0)
@@ -367,8 +387,8 @@ def _rest(tip: np.ndarray, work: np.ndarray, left: np.ndarray, tool: Tool, mm: f
     meet = np.where(near, compensate(lf, tool, mm), t)
     excess = meet - t
     most = float(excess.max())
-    if most <= d + tol:
-        return []
+    if most <= slack:
+        return [], None
     step_px = _step_px(stepover, mm)
     across = direction == "y"               # lines are columns: work on the transposed box
     g_t, g_w, g_l, g_m, g_e = ((a.T if across else a) for a in (t, w, lf, meet, excess))
@@ -377,6 +397,16 @@ def _rest(tip: np.ndarray, work: np.ndarray, left: np.ndarray, tool: Tool, mm: f
     lines = lines[(lines >= first) & (lines < first + g_t.shape[0])]
     local = lines - first
     tl, ml, el = g_t[local], g_m[local], g_e[local]
+    # the stock on the box, bounded from above (for the links): what was left, then lowered to
+    # the surface each level's tool positions on the nearest scan line leave (`_line_sweep`)
+    bound = lf.copy()
+    b_g = bound.T if across else bound
+    nearest = np.clip(np.searchsorted(local, np.arange(g_t.shape[0])), 0, len(local) - 1)
+    below = np.maximum(nearest - 1, 0)
+    rows_g = np.arange(g_t.shape[0])
+    nearest = np.where(np.abs(rows_g - local[below]) <= np.abs(local[nearest] - rows_g),
+                       below, nearest)
+    off = np.abs(rows_g - local[nearest])
     gap_px = int(np.ceil(tool.diameter_mm / mm))
     passes: list[Pass] = []
     for j in range(1, int(np.ceil(most / d - 1e-6))):
@@ -389,25 +419,68 @@ def _rest(tip: np.ndarray, work: np.ndarray, left: np.ndarray, tool: Tool, mm: f
                               tip_between(g_l, tool, mm, local[k], c) - np.float32(j * d))
 
         zl = np.maximum(tl, ml - np.float32(j * d))
-        runs = _level_runs(zl, cut, lines, mid_at, tol / 2.0, rows, mm, by_patch=True,
-                           col0=along0, across=across)
-        passes.append(Pass(tool=tool, role="rest", direction=direction,
-                           runs=_linked(runs, meet, (r0, c0), rows, mm, 2.0 * tool.diameter_mm),
+        runs = _level_runs(zl, cut, lines, mid_at, tol / 2.0, rows, mm, col0=along0,
+                           across=across)
+        runs = _linked(_nearest_first(runs), bound, t, (r0, c0), rows, tool, mm,
+                       2.0 * tool.diameter_mm)
+        passes.append(Pass(tool=tool, role="rest", direction=direction, runs=runs,
                            stepover_mm=step_px * mm, levels_mm=(round(-j * d, 3),)))
-    return passes
+        at = np.where(cut, zl + np.float32(tol / 2.0), np.float32(np.inf))
+        for o in np.unique(off):
+            sel = np.flatnonzero(off == o)
+            b_g[sel] = np.minimum(b_g[sel], _line_sweep(at, int(o), tool, mm)[nearest[sel]])
+    if not passes:
+        return [], None
+    stock = left.copy()
+    stock[box] = bound
+    return passes, stock
+
+
+def _line_sweep(at: np.ndarray, off: int, tool: Tool, mm: float) -> np.ndarray:
+    """Per scan line (a row of `at`, tip heights along it, inf where the tool did not go), the
+    height the tool leaves `off` pixels beside the line: min over dx of at[c + dx] + p(o, dx).
+    Only the line's own positions count, so this is an upper bound of the stock there."""
+    radius_px = tool.diameter_mm / 2.0 / mm
+    out = np.full(at.shape, np.inf, dtype=np.float32)
+    if off > radius_px:
+        return out
+    n = at.shape[1]
+    span = int(np.floor(np.sqrt(max(radius_px * radius_px - off * off, 0.0)) + 1e-9))
+    for dx in range(0, min(span, n - 1) + 1):
+        rise = np.float32(profile_mm(tool, np.hypot(off, dx) * mm))
+        np.minimum(out[:, dx:], at[:, : n - dx] + rise, out=out[:, dx:])
+        if dx:
+            np.minimum(out[:, : n - dx], at[:, dx:] + rise, out=out[:, : n - dx])
+    return out
+
+
+def _nearest_first(runs: list[np.ndarray]) -> list[np.ndarray]:
+    """The runs in a chain, each next the one whose end lies nearest (run backwards if its end
+    is the nearer): a ring of stock round a pillar is followed round, not crossed at each line."""
+    if len(runs) < 3:
+        return runs
+    starts = np.array([r[0, :2] for r in runs])
+    ends = np.array([r[-1, :2] for r in runs])
+    todo = np.ones(len(runs), dtype=bool)
+    todo[0] = False
+    out = [runs[0]]
+    for _ in range(len(runs) - 1):
+        at = out[-1][-1, :2]
+        ds = np.where(todo, np.hypot(*(starts - at).T), np.inf)
+        de = np.where(todo, np.hypot(*(ends - at).T), np.inf)
+        i = int(np.argmin(np.minimum(ds, de)))
+        todo[i] = False
+        out.append(runs[i] if ds[i] <= de[i] else runs[i][::-1].copy())
+    return out
 
 
 def _level_runs(zl: np.ndarray, cut: np.ndarray, lines: np.ndarray, mid_at, dp_tol: float,
-                rows: int, mm: float, by_patch: bool = False, col0: int = 0,
-                across: bool = False) -> list[np.ndarray]:
+                rows: int, mm: float, col0: int = 0, across: bool = False) -> list[np.ndarray]:
     """The runs of one level: tip heights `zl` on scan `lines` (rows of the relief's `rows`;
     columns if `across`) where `cut`, samples along them from `col0`, simplified, zigzag (odd
-    lines backwards); `by_patch`: each connected patch of `cut` in turn, so that runs which
-    follow each other lie side by side. Only the lines and columns `cut` touches are sampled."""
+    lines backwards). Only the lines and columns `cut` touches are sampled."""
     if not cut.any():
         return []
-    patches = (cv2.connectedComponents(cut.astype(np.uint8), connectivity=8)[1]
-               if by_patch else None)
     sub = np.flatnonzero(cut.any(axis=1))
     used = np.flatnonzero(cut.any(axis=0))
     ca, cb = int(used[0]), int(used[-1]) + 1
@@ -423,9 +496,8 @@ def _level_runs(zl: np.ndarray, cut: np.ndarray, lines: np.ndarray, mid_at, dp_t
     samples = _Samples(zl, dp_tol, mid_sub)
     s0, s1 = samples.pixel_first(r0, c0), samples.pixel_last(r1, c1 - 1)
     keep = simplify_flat(samples.x, samples.z, samples.force(np.concatenate([s0, s1])), dp_tol)
-    patch = patches[sub[r0], c0 + ca] if patches is not None else np.zeros(len(r0), np.int64)
-    groups: dict[tuple[int, int], list[np.ndarray]] = {}
-    for g, r, a, b in zip(patch, sub[r0], s0, s1):
+    per_line: dict[int, list[np.ndarray]] = {}
+    for r, a, b in zip(sub[r0], s0, s1):
         sel = np.flatnonzero(keep[a: b + 1]) + a
         if r % 2:
             sel = sel[::-1]
@@ -433,31 +505,47 @@ def _level_runs(zl: np.ndarray, cut: np.ndarray, lines: np.ndarray, mid_at, dp_t
         line = np.full(len(sel), lines[r], dtype=np.float64)
         pts = _to_work(*((line, along) if across else (along, line)),
                        samples.z[sel].astype(np.float64), rows, mm)
-        groups.setdefault((int(g), int(r)), []).append(_dedupe(pts))
+        per_line.setdefault(int(r), []).append(_dedupe(pts))
     runs: list[np.ndarray] = []
-    for g, r in sorted(groups):
-        runs += groups[g, r][::-1] if r % 2 else groups[g, r]
+    for r in sorted(per_line):
+        runs += per_line[r][::-1] if r % 2 else per_line[r]
     return runs
 
 
-def _linked(runs: list[np.ndarray], free: np.ndarray, origin: tuple[int, int], rows: int,
-            mm: float, reach_mm: float) -> tuple[np.ndarray, ...]:
-    """Join runs whose end and next start are within `reach_mm`: up, across and down at the
-    highest `free` tip height (one the tool may stand at without cutting; its pixel [0, 0] is
-    the relief's `origin`) over the box the move spans, instead of a retract to the safe height,
-    a rapid and a plunge."""
-    if not runs:
-        return ()
+def _linked(runs: list[np.ndarray], stock: np.ndarray, tip: np.ndarray,
+            origin: tuple[int, int], rows: int, tool: Tool, mm: float, reach_mm: float
+            ) -> tuple[np.ndarray, ...]:
+    """Join runs whose end and next start are within `reach_mm`: up, across and down instead of
+    a retract to the safe height, a rapid and a plunge. The crossing is as high as the tool
+    must be not to touch `stock` (an upper bound of the stock, pixel [0, 0] at the relief's
+    `origin`) nor to go below the finish `tip` anywhere along it."""
+    if len(runs) < 2:
+        return tuple(runs)
+    h, w = stock.shape
+    pix = [np.array([rows - 1 - v[1] / mm - origin[0], v[0] / mm - origin[1]]) for v in
+           (p for r in runs for p in (r[0], r[-1]))]
+    near = [k for k in range(len(runs) - 1)
+            if np.hypot(*(runs[k + 1][0, :2] - runs[k][-1, :2])) <= reach_mm]
+    if not near:
+        return tuple(runs)
+    paths = []
+    for k in near:                          # every pixel the crossing passes over
+        a, b = pix[2 * k + 1], pix[2 * k + 2]
+        n = int(np.ceil(np.abs(b - a).max())) + 1
+        f = np.linspace(0.0, 1.0, n)[:, None]
+        paths.append(np.clip(np.rint(a + (b - a) * f).astype(np.int64), 0, [h - 1, w - 1]))
+    starts = np.cumsum([0] + [len(q) for q in paths[:-1]])
+    allp = np.vstack(paths)
+    need = np.maximum(tip_at(stock, tool, mm, allp[:, 0], allp[:, 1]), tip[allp[:, 0], allp[:, 1]])
+    cross = np.maximum.reduceat(need, starts)
     out = [runs[0]]
-    for run in runs[1:]:
-        a, b = out[-1][-1], run[0]
-        if np.hypot(b[0] - a[0], b[1] - a[1]) > reach_mm:
+    joins = dict(zip(near, cross))
+    for k, run in enumerate(runs[1:]):
+        if k not in joins:
             out.append(run)
             continue
-        ca, cb = sorted(int(np.floor(v[0] / mm)) - origin[1] for v in (a, b))
-        ra, rb = sorted(int(np.floor(rows - 1 - v[1] / mm)) - origin[0] for v in (a, b))
-        box = free[max(ra, 0): rb + 2, max(ca, 0): cb + 2]
-        z = max(float(box.max()), a[2], b[2])
+        a, b = out[-1][-1], run[0]
+        z = max(float(joins[k]), a[2], b[2])
         hop = np.round(np.array([[a[0], a[1], z], [b[0], b[1], z]]), 3) + 0.0
         out[-1] = _dedupe(np.vstack([out[-1], hop, run]))
     return tuple(out)

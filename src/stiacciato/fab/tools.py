@@ -78,10 +78,22 @@ def tip_between(surface: np.ndarray, tool: Tool, mm_per_px: float, rows: np.ndar
     this never exceeds the higher of their tips; it only matters where they differ much, and is
     computed there alone (a gather per footprint offset over those points).
     """
+    return _tips(surface, tool, mm_per_px, rows, cols, 0.5, chunk)
+
+
+def tip_at(surface: np.ndarray, tool: Tool, mm_per_px: float, rows: np.ndarray,
+           cols: np.ndarray, chunk: int = 16384) -> np.ndarray:
+    """`compensate` at the given pixels only: for a few points, not worth a whole-grid pass."""
+    return _tips(surface, tool, mm_per_px, rows, cols, 0.0, chunk)
+
+
+def _tips(surface: np.ndarray, tool: Tool, mm_per_px: float, rows: np.ndarray,
+          cols: np.ndarray, shift: float, chunk: int) -> np.ndarray:
+    """Lowest safe tips at (row, col + shift): a gather per footprint offset."""
     radius_px = tool.diameter_mm / 2.0 / mm_per_px
     w = int(math.floor(radius_px + 0.5 + 1e-9))
     dy, dx = np.mgrid[-w: w + 1, -w: w + 2]
-    r2 = dy * dy + (dx - 0.5) ** 2
+    r2 = dy * dy + (dx - shift) ** 2
     inside = r2 <= radius_px * radius_px + 1e-9
     offs_y, offs_x = dy[inside], dx[inside]
     heights = profile_mm(tool, np.sqrt(r2[inside]) * mm_per_px).astype(np.float32)
