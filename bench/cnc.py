@@ -1,6 +1,6 @@
 """CNC toolpath benchmark: a 460 x 240 mm relief at 0.1 mm per pixel, 3 mm ball finishing.
 
-    .venv/bin/python bench/cnc.py [--rows N] [--no-linuxcnc] [--timeout S]
+    .venv/bin/python bench/cnc.py [--rows N] [--no-linuxcnc] [--timeout S] [--compare-no-rest]
 
 Times stiacciato's tool compensation, toolpath planning and G-code writing on a synthetic
 bas-relief heightmap (planes in perspective, raised figures, steps; 4601 x 2401 samples), the
@@ -30,6 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
 from stiacciato.fab import gcode, simulate, toolpath  # noqa: E402
+from stiacciato.fab.stage import pass_time  # noqa: E402
 from stiacciato.fab.tools import compensate  # noqa: E402
 from stiacciato.profiles import Cnc, Tool  # noqa: E402
 from stiacciato.relief.model import Relief  # noqa: E402
@@ -105,6 +106,18 @@ def ours(z: np.ndarray, rough: bool, out: Path) -> dict:
     return res | {"_tp": tp, "_rel": rel, "_file": files[0]}
 
 
+def rest_figures(res: dict) -> str:
+    """Rest machining on the rough + finish plan: levels, machine time, the ball's heaviest pass
+    in the simulated cut (its step-down is 1 mm)."""
+    tp = res["_tp"]
+    rest = [p for p in tp.passes if p.role == "rest"]
+    secs = sum(pass_time(p, tp.safe_z_mm, 3000.0)[1] for p in rest)
+    cuts = simulate.simulate(res["_rel"], tp, TOL).report["cuts"]
+    heavy = max(c["removed_mm"] for c in cuts if c["role"] != "rough")
+    return (f"{len(rest)} rest levels, {secs / 60:.1f} min of machine time; the ball's heaviest "
+            f"pass takes {heavy} mm (step-down {BALL.stepdown_mm:g} mm)")
+
+
 def linuxcnc(png: Path, out: Path, timeout: float) -> dict:
     exe = shutil.which("image-to-gcode") or "/usr/bin/image-to-gcode"
     py = "/usr/bin/python3"
@@ -145,6 +158,8 @@ def main() -> None:
     ap.add_argument("--timeout", type=float, default=1800.0,
                     help="seconds image-to-gcode may take")
     ap.add_argument("--keep", type=Path, default=None, help="keep the outputs in this folder")
+    ap.add_argument("--compare-no-rest", action="store_true",
+                    help="also plan rough + finish without rest machining, for comparison")
     args = ap.parse_args()
     rows, cols = int(round(HEIGHT_MM / MM)) + 1, int(round(WIDTH_MM / MM)) + 1
     g = heightmap(rows, cols)
@@ -175,6 +190,16 @@ def main() -> None:
     print(f"stiacciato rough (6 mm flat) + finish: toolpath {full['toolpath_s']} s, G-code "
           f"{full['write_s']} s -> {full['gcode_lines']} lines, "
           f"{full['gcode_bytes'] / 1e6:.1f} MB")
+    print("  " + rest_figures(full))
+    if args.compare_no_rest:        # the same plan with rest machining switched off, for scale
+        real = toolpath._rest
+        toolpath._rest = lambda *a, **k: ([], None)
+        try:
+            bare = ours(z, True, out / "bare")
+        finally:
+            toolpath._rest = real
+        print(f"  without rest machining: toolpath {bare['toolpath_s']} s -> "
+              f"{bare['gcode_lines']} lines; " + rest_figures(bare))
     if args.no_linuxcnc:
         return
     lc = linuxcnc(png, out / "image-to-gcode.ngc", args.timeout)

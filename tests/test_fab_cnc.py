@@ -626,4 +626,4 @@ def test_rest_levels_stay_down_between_runs_however_deep():
     assert len(rest) == 11 and all(len(p.runs) <= 4 for p in rest)
     climbs = [sum(float(np.clip(np.diff(r[:, 2]), 0, None).sum()) for r in p.runs) for p in rest]
     assert max(climbs) < 2.0 * climbs[0], climbs
-    assert sum(stage._pass_time(p, 5.0, 3000.0)[1] for p in rest) < 1200      # 3090 s before
+    assert sum(stage.pass_time(p, 5.0, 3000.0)[1] for p in rest) < 1200      # 3090 s before

@@ -158,7 +158,7 @@ def smallest_step(relief_report: dict[str, Any]) -> float | None:
     return min(steps) if steps else None
 
 
-def _pass_time(p: Pass, safe_z: float, rapid: float) -> tuple[float, float]:
+def pass_time(p: Pass, safe_z: float, rapid: float) -> tuple[float, float]:
     """Path length (mm) and time (s) of a pass from its feeds: cuts, plunges, rapids."""
     t = p.tool
     length = time_s = 0.0
@@ -271,7 +271,7 @@ def _fine_enough(relief, cnc, s: toolpath.Settings) -> tuple[Any, dict[str, Any]
 def cnc_report(tp: Toolpath, files: list[Path], rapid: float) -> dict[str, Any]:
     passes = []
     for p in tp.passes:
-        length, secs = _pass_time(p, tp.safe_z_mm, rapid)
+        length, secs = pass_time(p, tp.safe_z_mm, rapid)
         passes.append({
             "tool": p.tool.name, "shape": p.tool.shape, "diameter_mm": p.tool.diameter_mm,
             "role": p.role, "direction": p.direction, "stepover_mm": round(p.stepover_mm, 4),
