@@ -85,8 +85,9 @@ def heightmap(rows: int, cols: int) -> np.ndarray:
 def ours(z: np.ndarray, rough: bool, out: Path) -> dict:
     rel = Relief(z=z, mm_per_px=MM, base_mm=BASE_MM, depth_mm=float(z.max() - BASE_MM),
                  labels=np.zeros(z.shape, np.int32), names=())
-    # finishing only, as image-to-gcode mills: one pass to full depth, which the build refuses
-    # for the profile's ball (1 mm step-down), so the bench's ball may cut the whole depth
+    # finishing only, as image-to-gcode mills: one pass to full depth, which the build would
+    # take in rest levels for the profile's ball (1 mm step-down), so the bench's ball may cut
+    # the whole depth
     ball = BALL if rough else dataclasses.replace(BALL, stepdown_mm=BASE_MM + DEPTH_MM)
     cnc = Cnc(safe_z_mm=5.0, stock_thickness_mm=20.0, tools=(FLAT, ball), tolerance_mm=TOL)
     t0 = time.perf_counter()

@@ -181,8 +181,8 @@ def test_stage_writes_gcode_simulation_image_and_report(tmp_path):
     # beside the box's walls the 6 mm flat leaves a strip over 4 mm thick: the 3 mm ball
     # takes it in four rest levels of its 1 mm step-down, then finishes
     assert [p["role"] for p in g["passes"]] == ["rough"] + ["rest"] * 4 + ["finish"] * 2
-    assert [p["below_stock_mm"] for p in g["passes"][1:5]] == [[1.0], [2.0], [3.0], [4.0]]
-    assert g["note"]["rest"].startswith("4 level(s) of T2 3 mm ball nose where the passes")
+    assert [p["below_contact_mm"] for p in g["passes"][1:5]] == [[1.0], [2.0], [3.0], [4.0]]
+    assert g["note"]["rest"].startswith("4 level(s) of T2 3 mm ball nose where the stock left")
     cuts = g["simulation"]["cuts"]
     assert cuts[0]["role"] == "rough" and cuts[0]["removed_mm"] > 5.0
     for c in cuts[1:]:                     # no pass of the ball takes more than its step-down
@@ -627,3 +627,16 @@ def test_rest_levels_stay_down_between_runs_however_deep():
     climbs = [sum(float(np.clip(np.diff(r[:, 2]), 0, None).sum()) for r in p.runs) for p in rest]
     assert max(climbs) < 2.0 * climbs[0], climbs
     assert sum(stage.pass_time(p, 5.0, 3000.0)[1] for p in rest) < 1200      # 3090 s before
+
+
+def test_a_join_between_rest_runs_clears_every_pixel_it_passes_near():
+    """A diagonal join whose pixels, rasterised one way, missed the one at a wall's top edge the
+    simulation's rasterisation hit: it crossed 0.45 mm into the relief (found by fuzzing)."""
+    mm, rows, cols = 0.2, 176, 179
+    a, b = np.array([[34.6, 19.2, -1.0]]), np.array([[33.8, 18.8, -1.0]])
+    tip = np.full((rows, cols), -5.0, np.float32)
+    tip[80, 170] = -0.55                 # the wall's edge, on a pixel the simulation visits
+    assert simulate.tip_field([np.vstack([a, b])], (rows, cols), mm)[80, 170] < 1e8
+    stock = np.full((rows, cols), -5.0, np.float32)
+    (run,) = toolpath._linked([a, b], stock, tip, (0, 0), rows, tool("ball", 2.0), mm, 10.0)
+    assert run[1:3, 2].tolist() == [-0.55, -0.55]

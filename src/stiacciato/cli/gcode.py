@@ -56,6 +56,8 @@ def command(job: Path, out: Path | None, profile: str | None, direction: str | N
             click.echo(f"  {fine['why']} (now {fine['mm_per_px']:g} mm a sample)")
             if "warning" in fine:
                 click.echo(f"  warning: {fine['warning']}")
+        if "rest" in g.get("note", {}):
+            click.echo(f"  rest machining: {g['note']['rest']}")
         if "zero_after_roughing" in g:
             t = g.get("touch_off")
             click.echo(f"  after roughing, set {g['zero_after_roughing']}"

@@ -275,7 +275,7 @@ def cnc_report(tp: Toolpath, files: list[Path], rapid: float) -> dict[str, Any]:
         passes.append({
             "tool": p.tool.name, "shape": p.tool.shape, "diameter_mm": p.tool.diameter_mm,
             "role": p.role, "direction": p.direction, "stepover_mm": round(p.stepover_mm, 4),
-            **({"below_stock_mm": [-v for v in p.levels_mm]} if p.role == "rest" else
+            **({"below_contact_mm": [-v for v in p.levels_mm]} if p.role == "rest" else
                {"levels_mm": list(p.levels_mm)}), "runs": len(p.runs),
             "points": int(sum(len(r) for r in p.runs)), "cut_length_mm": round(length, 1),
             "time_s": round(secs, 1), "feed_mm_min": p.tool.feed_mm_min,
@@ -297,7 +297,8 @@ def cnc_report(tp: Toolpath, files: list[Path], rapid: float) -> dict[str, Any]:
         "cutting_time_s": round(total, 1),
         "cutting_time": hms(total),
         "rapid_mm_min": rapid,
-        **({"note": tp.report} if tp.report else {}),
+        **({"note": note} if (note := {k: v for k, v in tp.report.items()
+                                       if k != "no_roughing"}) else {}),   # that one: a warning
         **({"zero_after_roughing": gcode_mod.zero_hint(tp)}
            if any(p.role == "rough" for p in tp.passes) else {}),
         **({"touch_off": {"x_mm": tp.touch_off_mm[0], "y_mm": tp.touch_off_mm[1],

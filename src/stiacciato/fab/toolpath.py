@@ -168,8 +168,8 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
             levels += len(rest)
         passes.append(_finish(tip_f, work, finish, mm, stepover, d, tol / 2.0, stock))
     if levels:
-        report["rest"] = (f"{levels} level(s) of {finish.name} where the passes before left "
-                          f"more than its {finish.stepdown_mm:g} mm step-down above the finish")
+        report["rest"] = (f"{levels} level(s) of {finish.name} where the stock left was more "
+                          f"than its {finish.stepdown_mm:g} mm step-down above the finish")
     tp = Toolpath(passes=tuple(passes), mm_per_px=mm, shape=(rows, cols), z_top_mm=z_top,
                   stock_mm=(round(width, 3), round(height, 3), cnc.stock_thickness_mm),
                   safe_z_mm=cnc.safe_z_mm, report=report, touch_off_mm=touch_off)
@@ -177,15 +177,17 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
 
 
 def _check_engagement(deepest: float, rough: Tool | None, finish: Tool, s: Settings) -> None:
-    """Refuse an allowance deeper than the finishing tool's step-down: the finish would take it
-    in one pass over the whole relief. Thicker stock anywhere else (beside walls roughing
-    cannot reach, or all of it without roughing) gets rest levels (`_rest`)."""
+    """Refuse an allowance deeper than the finishing tool's step-down: rest levels would then
+    run over the whole relief, the slow ball doing the roughing's work, which is surely not what
+    was meant. Thicker stock anywhere else (beside walls roughing cannot reach, or all of it
+    without roughing) gets rest levels (`_rest`)."""
     limit = finish.stepdown_mm + 1e-6
     if rough is not None and s.allowance_mm > limit and deepest > limit:
         raise StiacciatoError(
             f"the allowance ({s.allowance_mm:g} mm) is more than the finishing tool "
-            f"'{finish.name}' may cut in one pass (its step-down, {finish.stepdown_mm:g} mm): "
-            "leave less for the finish (--allowance / allowance_mm)")
+            f"'{finish.name}' may cut in one pass (its step-down, {finish.stepdown_mm:g} mm), so "
+            "it would step down over the whole relief: leave less for the finish "
+            "(--allowance / allowance_mm)")
 
 
 def _touch_off(tip: np.ndarray, rough: Pass, mm: float, min_floor_mm: float
@@ -282,6 +284,7 @@ def _finish(tip: np.ndarray, work: np.ndarray, tool: Tool, mm: float, stepover: 
         lim = tip_at(stock if direction == "x" else stock.T, tool, mm, rr, cc)
         floor = np.maximum.reduceat(lim, np.concatenate([[0], np.cumsum(np.diff(lines) + 1)[:-1]]))
         floor -= np.float32(tool.stepdown_mm)
+
     def mid_at(k: np.ndarray, c: np.ndarray) -> np.ndarray:
         return tip_between(surface, tool, mm, lines[k], c)
 
@@ -401,12 +404,7 @@ def _rest(tip: np.ndarray, work: np.ndarray, left: np.ndarray, tool: Tool, mm: f
     # the surface each level's tool positions on the nearest scan line leave (`_line_sweep`)
     bound = lf.copy()
     b_g = bound.T if across else bound
-    nearest = np.clip(np.searchsorted(local, np.arange(g_t.shape[0])), 0, len(local) - 1)
-    below = np.maximum(nearest - 1, 0)
-    rows_g = np.arange(g_t.shape[0])
-    nearest = np.where(np.abs(rows_g - local[below]) <= np.abs(local[nearest] - rows_g),
-                       below, nearest)
-    off = np.abs(rows_g - local[nearest])
+    nearest, off = _nearest_line(local, g_t.shape[0])
     gap_px = int(np.ceil(tool.diameter_mm / mm))
     passes: list[Pass] = []
     for j in range(1, int(np.ceil(most / d - 1e-6))):
@@ -415,6 +413,7 @@ def _rest(tip: np.ndarray, work: np.ndarray, left: np.ndarray, tool: Tool, mm: f
             break
 
         def mid_at(k: np.ndarray, c: np.ndarray, j: int = j) -> np.ndarray:
+            # the contact with `left` unmasked (not only near thick stock): higher, so safe
             return np.maximum(tip_between(g_w, tool, mm, local[k], c),
                               tip_between(g_l, tool, mm, local[k], c) - np.float32(j * d))
 
@@ -434,6 +433,15 @@ def _rest(tip: np.ndarray, work: np.ndarray, left: np.ndarray, tool: Tool, mm: f
     stock = left.copy()
     stock[box] = bound
     return passes, stock
+
+
+def _nearest_line(lines: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """For each of n rows, the index in `lines` (sorted) of the nearest, and how far it is."""
+    rows = np.arange(n)
+    hi = np.clip(np.searchsorted(lines, rows), 0, len(lines) - 1)
+    lo = np.maximum(hi - 1, 0)
+    nearest = np.where(np.abs(rows - lines[lo]) <= np.abs(lines[hi] - rows), lo, hi)
+    return nearest, np.abs(rows - lines[nearest])
 
 
 def _line_sweep(at: np.ndarray, off: int, tool: Tool, mm: float) -> np.ndarray:
@@ -529,11 +537,16 @@ def _linked(runs: list[np.ndarray], stock: np.ndarray, tip: np.ndarray,
     if not near:
         return tuple(runs)
     paths = []
-    for k in near:                          # every pixel the crossing passes over
+    for k in near:
+        # every pixel next to a point of the crossing (floor and ceil of samples half a pixel
+        # apart): any rasterisation of the segment (the simulation's rounds its own samples)
+        # lands on one of them, and the finish tip jumps from pixel to pixel at a wall's edge
         a, b = pix[2 * k + 1], pix[2 * k + 2]
-        n = int(np.ceil(np.abs(b - a).max())) + 1
-        f = np.linspace(0.0, 1.0, n)[:, None]
-        paths.append(np.clip(np.rint(a + (b - a) * f).astype(np.int64), 0, [h - 1, w - 1]))
+        n = int(np.ceil(2.0 * np.abs(b - a).max())) + 1
+        q = a + (b - a) * np.linspace(0.0, 1.0, n)[:, None]
+        lo, hi = np.floor(q).astype(np.int64), np.ceil(q).astype(np.int64)
+        nb = np.stack([lo, hi, np.stack([lo[:, 0], hi[:, 1]], 1), np.stack([hi[:, 0], lo[:, 1]], 1)])
+        paths.append(np.clip(nb.reshape(-1, 2), 0, [h - 1, w - 1]))
     starts = np.cumsum([0] + [len(q) for q in paths[:-1]])
     allp = np.vstack(paths)
     need = np.maximum(tip_at(stock, tool, mm, allp[:, 0], allp[:, 1]), tip[allp[:, 0], allp[:, 1]])
