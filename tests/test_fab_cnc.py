@@ -352,14 +352,14 @@ def test_without_roughing_the_finishing_tool_takes_the_depth_in_step_downs(setti
     tp = toolpath.plan(deep, c, settings)
     assert [p.role for p in tp.passes] == ["rest", "rest", "finish"]
     assert [p.levels_mm for p in tp.passes[:2]] == [(-2.0,), (-4.0,)]
-    assert "a flat end mill roughing first would be much faster" in tp.report["no_roughing"]
+    assert "a flat end mill roughing first would be much faster" in tp.warnings[0]
     sim = simulate.simulate(deep, tp, c.tolerance_mm)
     assert all(cut["removed_mm"] <= 2.0 + c.tolerance_mm for cut in sim.report["cuts"])
     assert sim.report["cuts"][0]["removed_mm"] > 1.9          # each level its share
     assert sim.report["max_gouge_mm"] <= c.tolerance_mm
     # a shallow enough relief is finished in one pass
     tp = toolpath.plan(deep, cnc(tool("ball", 3.0, stepdown_mm=50.0)), settings)
-    assert [p.role for p in tp.passes] == ["finish"] and "no_roughing" not in tp.report
+    assert [p.role for p in tp.passes] == ["finish"] and not tp.warnings
 
 
 def test_the_allowance_is_refused_deeper_than_the_finishing_step_down():

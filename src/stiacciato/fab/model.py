@@ -39,6 +39,7 @@ class Toolpath:
     stock_mm: tuple[float, float, float]   # x, y, thickness
     safe_z_mm: float
     report: dict[str, Any] = field(default_factory=dict, compare=False)
+    warnings: tuple[str, ...] = field(default=(), compare=False)   # what the operator must read
     # where the tool after roughing is zeroed: X, Y (work mm) of the widest flat patch roughing
     # leaves at a known height, its width and that height Z (0: the uncut stock top; else the
     # floor of roughing's last level); None without roughing or without such a patch

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..files import write_image
 from ..relief.model import Relief
-from .model import Toolpath
+from .model import Pass, Toolpath
 from .tools import BIG, compensate, sweep
 
 NEAR_MM = 0.1
@@ -59,6 +59,11 @@ def tip_field(runs, shape: tuple[int, int], mm: float) -> np.ndarray:
     return field_.reshape(rows, cols)
 
 
+def swept(p: Pass, shape: tuple[int, int], mm: float) -> np.ndarray:
+    """The surface one pass leaves of an unbounded stock (work Z): its tool swept along it."""
+    return sweep(tip_field(p.runs, shape, mm), p.tool, mm)
+
+
 def simulate(relief: Relief, tp: Toolpath, tolerance_mm: float) -> Simulation:
     """Cut the stock with every pass and measure the result against the relief."""
     shape = tp.shape
@@ -68,11 +73,11 @@ def simulate(relief: Relief, tp: Toolpath, tolerance_mm: float) -> Simulation:
     finish = None
     cuts = []       # per pass: the thickest layer it takes off anywhere (one level: its depth of cut)
     for p in tp.passes:
-        swept = sweep(tip_field(p.runs, shape, mm), p.tool, mm)
+        left = swept(p, shape, mm)
         cuts.append({"tool": p.tool.name, "role": p.role, "direction": p.direction,
-                     "removed_mm": round(float(max(0.0, (machined - swept).max())), 3),
+                     "removed_mm": round(float(max(0.0, (machined - left).max())), 3),
                      "stepdown_mm": p.tool.stepdown_mm})
-        np.minimum(machined, swept, out=machined)
+        np.minimum(machined, left, out=machined)
         if p.role == "finish":
             finish = p.tool
     dev = machined - target

@@ -203,8 +203,6 @@ def _cnc(ctx, solid: Any, opts: dict[str, Any]) -> tuple[Program, dict[str, Any]
     files = gcode_mod.write(tp, ctx.stage_dir, title, opts.get("split_tools"), cnc.spinup_s)
     timings["write"] = time.perf_counter() - t0
     section = cnc_report(tp, files, rapid)
-    if "no_roughing" in tp.report:
-        section.setdefault("warnings", []).append(tp.report["no_roughing"])
     section["turned_90"] = turn
     if refined:
         section["resampled"] = refined
@@ -297,8 +295,8 @@ def cnc_report(tp: Toolpath, files: list[Path], rapid: float) -> dict[str, Any]:
         "cutting_time_s": round(total, 1),
         "cutting_time": hms(total),
         "rapid_mm_min": rapid,
-        **({"note": note} if (note := {k: v for k, v in tp.report.items()
-                                       if k != "no_roughing"}) else {}),   # that one: a warning
+        **({"note": tp.report} if tp.report else {}),
+        **({"warnings": list(tp.warnings)} if tp.warnings else {}),
         **({"zero_after_roughing": gcode_mod.zero_hint(tp)}
            if any(p.role == "rough" for p in tp.passes) else {}),
         **({"touch_off": {"x_mm": tp.touch_off_mm[0], "y_mm": tp.touch_off_mm[1],

@@ -28,8 +28,8 @@ from ..profiles import Cnc, Tool
 from ..relief.model import Relief
 from .gcode import simplify_flat
 from .model import Pass, Toolpath
-from .simulate import tip_field
-from .tools import compensate, profile_mm, sweep, tip_at, tip_between
+from .simulate import swept
+from .tools import compensate, profile_mm, tip_at, tip_between
 
 DIRECTIONS = ("x", "y", "both")
 
@@ -115,6 +115,7 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
     tol = cnc.tolerance_mm
     passes: list[Pass] = []
     report: dict = {}
+    warnings: list[str] = []
     touch_off = None
 
     say("gcode: finishing tool compensation", 0.1)
@@ -144,15 +145,15 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
             passes.append(rp)
             touch_off = _touch_off(tip_r, rp, mm, finish.diameter_mm + FLOOR_CLEARANCE_MM)
             if rest_needed:     # exactly as the roughing file cuts it: the simulation's sweep
-                left = np.minimum(_swept(rp, work.shape, mm), left)
+                left = np.minimum(swept(rp, work.shape, mm), left)
         else:
             report["roughing"] = ("skipped: nothing to remove beyond the allowance" if rp is None
                                   else "skipped: the roughing tool fits on none of its scan "
                                        "lines")
     elif rest_needed:
-        report["no_roughing"] = (f"the finishing tool takes all {deepest:.2f} mm in step-downs "
-                                 f"of {finish.stepdown_mm:g} mm over the whole relief: a flat end "
-                                 "mill roughing first would be much faster")
+        warnings.append(f"the finishing tool takes all {deepest:.2f} mm in step-downs of "
+                        f"{finish.stepdown_mm:g} mm over the whole relief: a flat end mill "
+                        "roughing first would be much faster")
 
     say("gcode: finishing paths", 0.6)
     dirs = ("x", "y") if settings.direction == "both" else (settings.direction,)
@@ -161,7 +162,7 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
         stock = None
         if rest_needed:
             if k:               # what the finish along the first direction left (Y after X)
-                left = np.minimum(_swept(passes[-1], work.shape, mm), left)
+                left = np.minimum(swept(passes[-1], work.shape, mm), left)
             # rest levels on this finish's own scan lines: the step-down bound holds per line
             rest, stock = _rest(tip_f, work, left, finish, mm, stepover, tol, d)
             passes += rest
@@ -172,7 +173,8 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
                           f"than its {finish.stepdown_mm:g} mm step-down above the finish")
     tp = Toolpath(passes=tuple(passes), mm_per_px=mm, shape=(rows, cols), z_top_mm=z_top,
                   stock_mm=(round(width, 3), round(height, 3), cnc.stock_thickness_mm),
-                  safe_z_mm=cnc.safe_z_mm, report=report, touch_off_mm=touch_off)
+                  safe_z_mm=cnc.safe_z_mm, report=report, warnings=tuple(warnings),
+                  touch_off_mm=touch_off)
     return tp
 
 
@@ -346,11 +348,6 @@ def _rough(tip: np.ndarray, work: np.ndarray, tool: Tool, mm: float, allowance: 
         runs += _level_runs(np.maximum(tl, np.float32(lv)), cut, lines, mid_at, dp_tol, rows, mm)
     return Pass(tool=tool, role="rough", direction="x", runs=tuple(runs),
                 stepover_mm=step_px * mm, levels_mm=tuple(round(v, 3) for v in levels))
-
-
-def _swept(p: Pass, shape: tuple[int, int], mm: float) -> np.ndarray:
-    """The surface a pass leaves of the stock (work Z), as the simulated cut sweeps it."""
-    return sweep(tip_field(p.runs, shape, mm), p.tool, mm)
 
 
 def _rest(tip: np.ndarray, work: np.ndarray, left: np.ndarray, tool: Tool, mm: float,
