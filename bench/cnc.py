@@ -30,6 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
 from stiacciato.fab import gcode, simulate, toolpath  # noqa: E402
+from stiacciato.fab.info import DEFAULT_RAPID_MM_MIN  # noqa: E402
 from stiacciato.fab.stage import pass_time  # noqa: E402
 from stiacciato.fab.tools import compensate  # noqa: E402
 from stiacciato.profiles import Cnc, Tool  # noqa: E402
@@ -112,7 +113,7 @@ def rest_figures(res: dict) -> str:
     in the simulated cut (its step-down is 1 mm)."""
     tp = res["_tp"]
     rest = [p for p in tp.passes if p.role == "rest"]
-    secs = sum(pass_time(p, tp.safe_z_mm, 3000.0)[1] for p in rest)
+    secs = sum(pass_time(p, tp.safe_z_mm, DEFAULT_RAPID_MM_MIN)[1] for p in rest)
     cuts = simulate.simulate(res["_rel"], tp, TOL).report["cuts"]
     heavy = max(c["removed_mm"] for c in cuts if c["role"] != "rough")
     return (f"{len(rest)} rest levels, {secs / 60:.1f} min of machine time; the ball's heaviest "

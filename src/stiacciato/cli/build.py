@@ -9,6 +9,7 @@ import click
 
 from .. import pipeline
 from ..errors import StiacciatoError
+from .gcode import zero_after_roughing
 from .progress import reporter
 
 
@@ -105,11 +106,7 @@ def _send(result: pipeline.BuildResult, port: str, profile: str | None,
     if len(files) > 1:
         # one file per tool: the operator changes and zeroes the tool between them, with the
         # machine idle (GRBL cannot be jogged or zeroed while held at an M0)
-        g = result.report.get("gcode", {})
-        where = g.get("zero_after_roughing", "Z0 on the stock top")   # as the file's message
-        t = g.get("touch_off")
-        if t:
-            where += f" ({t['width_mm']:g} mm wide there)"
+        where = zero_after_roughing(result.report.get("gcode", {})) or "Z0 on the stock top"
         for f in files[1:]:
             click.echo(f"next: load the tool that {f} names, set {where}, then run "
                        f"`stiacciato send {result.out_dir / f} --port {port}"

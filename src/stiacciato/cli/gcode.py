@@ -59,9 +59,7 @@ def command(job: Path, out: Path | None, profile: str | None, direction: str | N
         if "rest" in g.get("note", {}):
             click.echo(f"  rest machining: {g['note']['rest']}")
         if "zero_after_roughing" in g:
-            t = g.get("touch_off")
-            click.echo(f"  after roughing, set {g['zero_after_roughing']}"
-                       + (f" ({t['width_mm']:g} mm wide there)" if t else ""))
+            click.echo(f"  after roughing, set {zero_after_roughing(g)}")
         sim = g.get("simulation")
         if sim:
             click.echo(f"  simulated cut: gouge {sim['max_gouge_mm']:.3f} mm "
@@ -75,6 +73,15 @@ def command(job: Path, out: Path | None, profile: str | None, direction: str | N
                            "mm left there")
     else:
         click.echo(f"  {g.get('note', 'no G-code for this profile')}")
+
+
+def zero_after_roughing(g: dict) -> str | None:
+    """Where the tool after roughing is zeroed, with the patch's width: the report's hint is
+    kept short for GRBL's message line, the operator's terminal has room for both."""
+    if "zero_after_roughing" not in g:
+        return None
+    t = g.get("touch_off")
+    return g["zero_after_roughing"] + (f" ({t['width_mm']:g} mm wide there)" if t else "")
 
 
 @click.command("gcode-info")
