@@ -113,6 +113,22 @@ def test_console_keys_touch_a_tool_off_with_z_down_capped(machine):
     assert any("set Z-7.54 here" in s for s in shown) and "step (10 mm)" in shown[1]
 
 
+def test_console_reports_the_z_point_in_the_frame_left_after_x_and_y_are_zeroed(machine):
+    emu, link, j = machine
+    keys = ["right", None, "z", "right", None, "x", "up", None, "y", "q"]
+
+    def slow():
+        for k in keys:
+            yield k
+            time.sleep(0.15)
+    done = jog.console(j, slow(), [].append, z_value=-7.54)
+    # Z set at machine X1, then X zeroed at machine X2 and Y at machine Y1: the set point
+    # now reads X-1 Y-1, not the X1 Y0 it read when Z was set
+    assert emu.pos == pytest.approx([2.0, 1.0, 0.0])
+    assert done is not None and done.work == pytest.approx((-1.0, -1.0, -7.54))
+    assert done.machine == pytest.approx((1.0, 0.0, 0.0))
+
+
 def test_jog_cli_moves_and_sets_without_a_keyboard():
     r = CliRunner().invoke(main, ["jog", "--port", "sim://grbl?speed=50", "--move", "z=5",
                                   "--move", "X=-3.5", "--set", "Z=-7.54", "--set", "X0"])

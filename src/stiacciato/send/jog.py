@@ -305,7 +305,8 @@ def console(jogger: Jogger, keys: Iterator[str | None], show: Callable[[str], No
             at: tuple[float, float] | None = None, step: float = 1.0,
             probe: Callable[[], tuple[float, Where]] | None = None,
             circuit_check: bool = True) -> Where | None:
-    """Jog from keys until `q`; returns where Z was last set (None if it never was).
+    """Jog from keys until `q`; returns where Z was last set (None if it never was), in the
+    work frame in force at the end.
 
     `show` says a line; `live` (default `show`) redraws the status line in place. `keys` yields a decoded key (`ESCAPES`' names or the character) or None when none came
     within a tick; the loop polls the status between keys. A jog key while a jog runs is
@@ -360,7 +361,15 @@ def console(jogger: Jogger, keys: Iterator[str | None], show: Callable[[str], No
             if axis == "Z":
                 zeroed = where
         live(_status_line(jogger.where(), steps[i]))
-    return zeroed
+    return None if zeroed is None else _in_frame(zeroed, jogger.where())
+
+
+def _in_frame(point: Where, now: Where) -> Where:
+    """`point` in the work frame in force at `now`: an X or Y zeroed after Z was set moves the
+    frame, and the set point's work X, Y with it (its machine position stays)."""
+    wco = [m - w for m, w in zip(now.machine, now.work)]
+    work = tuple(m - o for m, o in zip(point.machine, wco))
+    return Where(point.state, work, point.machine, point.pins)  # type: ignore[arg-type]
 
 
 def _status_line(w: Where, step: float) -> str:
