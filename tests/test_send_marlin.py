@@ -131,6 +131,21 @@ def test_temperatures_are_parsed_and_shown(tmp_path):
     assert temps and temps[-1][1] == 200.0 and temps[-1][0] > 190.0
 
 
+@pytest.mark.parametrize("wait, waited", [("M109 S180", False), ("M109 R180", True)])
+def test_m109_s_waits_only_while_heating_and_r_while_cooling_too(tmp_path, wait, waited):
+    """Marlin's M109 S is "wait for heating": a hot end above it goes on at once; R waits for
+    it to cool down as well (a print's first layer at a lower temperature)."""
+    seen = []
+    emu = marlin(speed=50.0, heat_rate_c_s=4.0)
+    lines = ["M109 S200", wait, "G1 X1"]
+    res, stop = run(emu, write(tmp_path, lines, "p.gcode"), "marlin",
+                    on_progress=lambda p: seen.append(dict(p.temperatures)))
+    assert stop is None, stop
+    hot = emu.temp["T"]
+    assert (hot <= 181.0) == waited
+    assert emu.target["T"] == 180.0
+
+
 def test_cancel_stops_heating_and_motion(tmp_path):
     lines = ["M104 S200", "M109 S200"] + printer_lines(400)
     emu = marlin(speed=1.0)

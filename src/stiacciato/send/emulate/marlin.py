@@ -3,7 +3,7 @@
 It answers as Marlin's GCodeQueue does: a bad checksum or an unexpected line number gets
 `Error:…`, `Resend: <last+1>` and `ok` (the `ok` can be switched off, as some firmwares omit
 it); long commands print `echo:busy: processing` every keep-alive interval; M109/M190 print
-temperature lines while they wait. M0/M1 (M0_M1.cpp) echo their text and print `echo:busy:
+temperature lines while they wait (S while heating up to it, R cooling down too). M0/M1 (M0_M1.cpp) echo their text and print `echo:busy:
 paused for user` until an M108 arrives, or until their P/S time runs out.
 """
 
@@ -218,15 +218,14 @@ class MarlinEmulator(Emulator):
             self.relative = False
         elif head == "G91":
             self.relative = True
-        elif head in ("M104", "M109") and "S" in vals:
-            self.target["T"] = vals["S"]
-            if head == "M109":
-                self.wait_heater = "T"
-                self.next_temp_report = now
-        elif head in ("M140", "M190") and "S" in vals:
-            self.target["B"] = vals["S"]
-            if head == "M190":
-                self.wait_heater = "B"
+        elif head in ("M104", "M140") and "S" in vals:
+            self.target["T" if head == "M104" else "B"] = vals["S"]
+        elif head in ("M109", "M190") and ("S" in vals or "R" in vals):
+            # Marlin: S waits only while heating up to it, R both ways (cooling down too)
+            h = "T" if head == "M109" else "B"
+            self.target[h] = vals["R"] if "R" in vals else vals["S"]
+            if "R" in vals or self.temp[h] < self.target[h] - 1.0:
+                self.wait_heater = h
                 self.next_temp_report = now
         elif head == "G4":
             self.busy_until = now + (vals.get("P", 0.0) / 1000.0 + vals.get("S", 0.0)) / self.speed
