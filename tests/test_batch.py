@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -187,6 +188,10 @@ def test_sigterm_cleans_the_staging_folders_like_ctrl_c(tmp_path, batch_run, who
         assert record["counts"].get("interrupted", 0) >= 1
 
 
+HEIGHTMAP_OUTPUTS = {"heightmap.png", "heightmap.npy", "labels.png", "overview.png", "vp.png",
+                     "regions.snapped.json"}
+
+
 def test_killing_a_batch_leaves_no_half_written_outputs(tmp_path):
     root = tmp_path / "jobs"
     _big_jobs(root, 6)
@@ -214,7 +219,12 @@ def test_killing_a_batch_leaves_no_half_written_outputs(tmp_path):
             g = np.load(out / "heightmap.npy")
             assert g.shape == (2000, 3000)
         else:
-            assert visible == set(), visible      # nothing half-written
+            # nothing half-written: a job killed while building shows nothing; one killed
+            # between two renames of its publishing (milliseconds, but two equal jobs finish
+            # together) shows whole files and no report, which the next build redoes
+            assert visible <= HEIGHTMAP_OUTPUTS, visible
+            if "heightmap.npy" in visible:
+                assert np.load(out / "heightmap.npy").shape == (2000, 3000)
     assert published >= 1
     # the next build cleans what the killed workers left in their hidden staging folders
     for k in range(6):

@@ -16,6 +16,7 @@ from stiacciato.errors import StiacciatoError
 from stiacciato.files import write_json
 from stiacciato.fab import gcode, simulate, stage, toolpath
 from stiacciato.fab.info import parse
+from stiacciato.relief.model import Relief
 from fab_helpers import cnc, dome_and_box, relief, tool
 
 REPO = Path(__file__).resolve().parents[1]

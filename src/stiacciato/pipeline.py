@@ -8,6 +8,10 @@ A stage is a module with three functions:
 - `fingerprint(ctx) -> dict`: what it reads besides the previous stage's result (job tables,
   profile values, options, files).
 
+A stage with settings of its own (relief, solid, gcode) also has `settings(ctx)`: its job.toml
+table under the command line's overrides, checked, as a frozen dataclass, parsed by a
+`parse(table, options, file)` that tests and `check` call as well.
+
 A stage whose fingerprint (its inputs, its predecessor's fingerprint and the package version)
 matches the last published build, and whose files are all there, is skipped. Outputs are
 staged in a hidden folder inside the output folder and published (renamed into place,
@@ -281,7 +285,7 @@ def check(job_dir: str | Path, profile: str | None = None) -> Checked:
                        stage_dir=job.root / "out", profile_name=profile)   # read only
     relief = relief_stage.settings(ctx)
     scale.fit(job.labels.shape, relief, ctx.profile, file=job.config.path)
-    solid_stage.fingerprint(ctx)          # validates [solid] (its max_error_mm)
+    solid_stage.settings(ctx)
     gcode_stage.settings(ctx)
     return Checked(job, section, hm)
 

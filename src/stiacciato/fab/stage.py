@@ -11,15 +11,17 @@ split_tools (bool: one file per tool, the default when tools change; false: one 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..errors import StiacciatoError
-from ..profiles import MIN_CUT_MM
+from ..profiles import MIN_CUT_MM, Profile
 from ..fingerprint import file_digest
 from ..relief import scale
 from ..relief.model import Relief
@@ -37,12 +39,28 @@ KEYS: dict[str, tuple[type, ...]] = {
 SIM_IMAGE = "cnc-sim.png"
 
 
-def settings(ctx) -> dict[str, Any]:
+@dataclass(frozen=True)
+class GcodeSettings:
+    toolpath: toolpath.Settings = toolpath.Settings()
+    split_tools: bool | None = None    # None: one file per tool when the tool changes
+    simulate: bool = True              # prove the program by a simulated cut
+    rapid_mm_min: float = DEFAULT_RAPID_MM_MIN   # for the time estimate
+
+
+def settings(ctx) -> GcodeSettings:
     """The job's [gcode] table, strictly checked, with the command line's overrides on top."""
-    path = getattr(getattr(ctx, "config", None), "path", None)
-    table = dict(getattr(getattr(ctx, "config", None), "tables", {}).get("gcode", {}) or {})
+    return parse(ctx.config.tables.get("gcode"), ctx.options.get("gcode"), file=ctx.config.path,
+                 profile=ctx.profile)
+
+
+def parse(table: dict[str, Any] | None, options: dict[str, Any] | None = None,
+          file: str | Path | None = None, profile: Profile | None = None) -> GcodeSettings:
+    """[gcode] (named in errors by `file`) under `options` (the same keys, from the command line);
+    tool names are checked against `profile`'s table when it is a CNC one."""
+    table = dict(table or {})
+    path = Path(file) if file is not None else None
     merged: dict[str, Any] = {}
-    for source, values, where in ((table, table, path), (ctx.options.get("gcode") or {}, None, None)):
+    for source, where in ((table, path), (options or {}, None)):
         for key, value in source.items():
             if value is None:
                 continue
@@ -55,9 +73,20 @@ def settings(ctx) -> dict[str, Any]:
                                       f"({type(value).__name__})", file=where)
             _check_value(key, value, where)
             merged[key] = value
-    _check_tools(ctx, merged, path if any(k in table for k in ("finish_tool", "rough_tool"))
-                 else None)
-    return merged
+    if profile is not None and profile.cnc is not None:    # other kinds use no tools
+        named_in_table = any(k in table for k in ("finish_tool", "rough_tool"))
+        toolpath.check_tool_names(profile.cnc, [merged.get(k) for k in ("finish_tool",
+                                                                      "rough_tool")],
+                                  profile.name, path if named_in_table else None)
+    base = toolpath.Settings()
+    tp = toolpath.Settings(
+        direction=merged.get("direction", base.direction),
+        allowance_mm=float(merged.get("allowance_mm", base.allowance_mm)),
+        stepover_mm=float(merged["stepover_mm"]) if "stepover_mm" in merged else None,
+        finish_tool=merged.get("finish_tool"), rough_tool=merged.get("rough_tool"),
+        rough=bool(merged.get("rough", base.rough)))
+    return GcodeSettings(tp, merged.get("split_tools"), bool(merged.get("simulate", True)),
+                         float(merged.get("rapid_mm_min", DEFAULT_RAPID_MM_MIN)))
 
 
 _OPTION_NAMES = {"stepover_mm": "--stepover", "allowance_mm": "--allowance",
@@ -83,15 +112,6 @@ def _check_value(key: str, value: Any, where: Path | None) -> None:
         raise StiacciatoError(f"{name} {problem}", file=where)
 
 
-def _check_tools(ctx, merged: dict[str, Any], where: Path | None) -> None:
-    """Tool names must be the profile's (CNC profiles; other kinds use no tools)."""
-    prof = getattr(ctx, "profile", None)
-    cnc = getattr(prof, "cnc", None)
-    if cnc is not None:
-        toolpath.check_tool_names(cnc, [merged.get(k) for k in ("finish_tool", "rough_tool")],
-                                  prof.name, where)
-
-
 # What the stage writes from the same inputs changed (one file per tool, the touch-off message,
 # the step-down refusal, resampling, rest machining): a program built before must be rebuilt, not kept as up to
 # date and sent. Raise it whenever the same inputs would give other G-code.
@@ -104,7 +124,7 @@ def fingerprint(ctx) -> dict[str, Any]:
     cfg = prof.fdm.slicer_config if prof.fdm is not None else None
     return {"format": FORMAT, "profile": prof.values, "kind": prof.kind,
             "slicer_config": file_digest(cfg) if cfg is not None else None,
-            "settings": settings(ctx)}
+            "settings": dataclasses.asdict(settings(ctx))}
 
 
 def _relief_of(solid: Any) -> Relief:
@@ -128,7 +148,7 @@ def run(ctx, solid: Any) -> tuple[Program, dict[str, Any]]:
     return _cnc(ctx, solid, opts)
 
 
-def _fdm(ctx, solid: Any, opts: dict[str, Any]) -> tuple[Program, dict[str, Any]]:
+def _fdm(ctx, solid: Any, opts: GcodeSettings) -> tuple[Program, dict[str, Any]]:
     prof = ctx.profile
     stl = getattr(solid, "stl", None)
     if stl is None or not Path(stl).is_file():
@@ -181,18 +201,13 @@ def pass_time(p: Pass, safe_z: float, rapid: float) -> tuple[float, float]:
     return length, time_s
 
 
-def _cnc(ctx, solid: Any, opts: dict[str, Any]) -> tuple[Program, dict[str, Any]]:
+def _cnc(ctx, solid: Any, opts: GcodeSettings) -> tuple[Program, dict[str, Any]]:
     prof = ctx.profile
     cnc = prof.cnc
     assert cnc is not None
     relief = _relief_of(solid)
-    s = toolpath.Settings(
-        direction=opts.get("direction", "x"),
-        allowance_mm=float(opts.get("allowance_mm", 0.3)),
-        stepover_mm=float(opts["stepover_mm"]) if "stepover_mm" in opts else None,
-        finish_tool=opts.get("finish_tool"), rough_tool=opts.get("rough_tool"),
-        rough=bool(opts.get("rough", True)))
-    rapid = float(opts.get("rapid_mm_min", DEFAULT_RAPID_MM_MIN))
+    s = opts.toolpath
+    rapid = opts.rapid_mm_min
     # a part that fits the machine only turned (a portrait on a landscape bed) is milled turned
     turn = scale.fits(relief.width_mm, relief.height_mm, prof.work_area_mm[:2]) is True
     if turn:
@@ -202,9 +217,9 @@ def _cnc(ctx, solid: Any, opts: dict[str, Any]) -> tuple[Program, dict[str, Any]
     t0 = time.perf_counter()
     tp = toolpath.plan(relief, cnc, s, prof.work_area_mm, ctx.progress)
     timings["toolpath"] = time.perf_counter() - t0
-    title = getattr(getattr(ctx, "config", None), "title", None) or "relief"
+    title = ctx.config.title or "relief"
     t0 = time.perf_counter()
-    files = gcode_mod.write(tp, ctx.stage_dir, title, opts.get("split_tools"), cnc.spinup_s)
+    files = gcode_mod.write(tp, ctx.stage_dir, title, opts.split_tools, cnc.spinup_s)
     timings["write"] = time.perf_counter() - t0
     section = cnc_report(tp, files, rapid)
     section["turned_90"] = turn
@@ -214,7 +229,7 @@ def _cnc(ctx, solid: Any, opts: dict[str, Any]) -> tuple[Program, dict[str, Any]
         section["origin"] = ("X0 Y0 = the lower-left corner of the relief turned 90 degrees "
                              "clockwise (the painting's top toward X+); Z0 = stock top = highest "
                              "point")
-    if opts.get("simulate", True):
+    if opts.simulate:
         ctx.progress("gcode: simulated cut", 0.8)
         t0 = time.perf_counter()
         sim = sim_mod.simulate(relief, tp, cnc.tolerance_mm)

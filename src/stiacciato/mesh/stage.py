@@ -6,10 +6,10 @@ the top surface may depart from the relief, vertically, at any sample.
 
 from __future__ import annotations
 
-import math
-
 import json
+import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -27,8 +27,18 @@ _KEYS = {"max_error_mm"}
 MAX_ERROR_LIMIT_MM = 0.2      # half the paper's 0.4 mm tactile minimum
 
 
-def max_error(table: dict[str, Any] | None, options: dict[str, Any] | None,
-              file: str | Path | None = None) -> float:
+@dataclass(frozen=True)
+class MeshSettings:
+    max_error_mm: float = DEFAULT_MAX_ERROR_MM   # the top surface strays at most this far
+
+
+def settings(ctx: Any) -> MeshSettings:
+    config = ctx.config
+    return parse(config.tables.get("solid"), ctx.options, file=config.path)
+
+
+def parse(table: dict[str, Any] | None, options: dict[str, Any] | None = None,
+          file: str | Path | None = None) -> MeshSettings:
     """`[solid] max_error_mm`, overridden by the CLI; positive."""
     table = dict(table or {})
     unknown = sorted(set(table) - _KEYS)
@@ -49,7 +59,7 @@ def max_error(table: dict[str, Any] | None, options: dict[str, Any] | None,
         raise StiacciatoError(f"{name} {value:g} is too coarse: the surface may stray at most "
                               f"{MAX_ERROR_LIMIT_MM:g} mm, half the 0.4 mm step a hand is to "
                               "feel, or the steps between layers wash out", file=file)
-    return float(value)
+    return MeshSettings(float(value))
 
 
 def solidify(relief: Relief, max_error_mm: float,
@@ -102,14 +112,12 @@ def solidify(relief: Relief, max_error_mm: float,
 
 def fingerprint(ctx: Any) -> dict[str, Any]:
     """What the solid reads besides the relief: the error bound (and the title in the files)."""
-    config = ctx.config
-    return {"max_error_mm": max_error(config.tables.get("solid"), ctx.options, file=config.path),
-            "title": config.title}
+    return {"max_error_mm": settings(ctx).max_error_mm, "title": ctx.config.title}
 
 
 def run(ctx: Any, relief: Relief) -> tuple[Solid, dict[str, Any]]:
     config = ctx.config
-    bound = max_error(config.tables.get("solid"), ctx.options, file=config.path)
+    bound = settings(ctx).max_error_mm
     ctx.progress(f"solid: top surface within {bound:g} mm", 0.1)
     verts, faces, report = solidify(relief, bound, ctx.progress)
     stl, threemf = ctx.stage_dir / STL, ctx.stage_dir / THREEMF
