@@ -18,8 +18,11 @@ Method, in the order it runs:
    least-squares V (right singular vector of the smallest singular value of the stacked,
    normalised homogeneous lines l = p1 x p2), with each line weighted so that its residual is
    the endpoint distance of step 3; then once more with residuals the angle itself, over the
-   segments within 2 degrees, leaving out those that agree as well with another of the
-   picture's vanishing points (near the horizon, or below V and vertical: they fix nothing).
+   segments within 4, then 2, then 1 degree (`ANNEAL`: a single narrow window locks in the
+   inliers its start happens to include), leaving out those that agree as well with another of
+   the picture's vanishing points (near the horizon, or below V and vertical: they fix nothing).
+   This last refit sees each segment's line refitted to its edge (`edge_fit`: sub-pixel maxima of
+   the gradient magnitude across it, total least squares), sharper than the line finder's own.
 5. Refusal, not a guess, when the inliers are not the picture of converging lines: too few
    distinct directions through V (a grid of parallel lines gives two), or a count of distinct
    lines that chance alone explains (an a-contrario test: how many hypotheses would gather as
@@ -38,12 +41,14 @@ from typing import Any
 
 import cv2
 import numpy as np
+from scipy.ndimage import map_coordinates
 from scipy.stats import norm
 
 from ..errors import StiacciatoError
 
 WORK_SIDE = 1600          # longest side the detector works at (pixels)
 LINE_DETECTORS = ("lsd", "fld", "edlines")
+ANNEAL = (2.0, 1.0, 0.5)    # the final refit's windows, in units of refine_deg (wide to narrow)
 DISAGREE_PX = 10.0        # build warns when annotated and detected V differ by more (pixels)
 SHOWN = "(a build draws the segments in out/vp.png)"   # true from `check` too, which writes none
 
@@ -110,24 +115,88 @@ def _raw_segments(grey: np.ndarray, lines: str) -> np.ndarray | None:
     raise ValueError(f"unknown line detector {lines!r} (one of {', '.join(LINE_DETECTORS)})")
 
 
-def detect_segments(image: np.ndarray, *, work_side: int = WORK_SIDE,
-                    min_length: float | None = None, upsample: bool = False,
-                    lines: str = "lsd") -> tuple[np.ndarray, float]:
-    """Segments (N, 4) in the working copy's pixels, and that copy's scale (work / input)."""
+def _work_grey(image: np.ndarray, work_side: int, upsample: bool) -> tuple[np.ndarray, float]:
+    """The grey working copy and its scale (work / input)."""
     grey = _grey(image)
     h, w = grey.shape
     scale = work_side / max(h, w) if upsample else min(1.0, work_side / max(h, w))
     if scale != 1.0:
         grey = cv2.resize(grey, (round(w * scale), round(h * scale)),
                           interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_CUBIC)
+    return grey, scale
+
+
+def _segments_of(grey: np.ndarray, min_length: float | None, lines: str) -> np.ndarray:
+    """Segments (N, 4) of a working copy, the short ones dropped."""
     found = _raw_segments(grey, lines)
     if found is None or len(found) == 0:
-        return np.zeros((0, 4)), scale
+        return np.zeros((0, 4))
     seg = np.asarray(found).reshape(-1, 4).astype(np.float64)
     length = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
     if min_length is None:
         min_length = max(12.0, 0.015 * math.hypot(*grey.shape))
-    return seg[length >= min_length], scale
+    return seg[length >= min_length]
+
+
+def detect_segments(image: np.ndarray, *, work_side: int = WORK_SIDE,
+                    min_length: float | None = None, upsample: bool = False,
+                    lines: str = "lsd") -> tuple[np.ndarray, float]:
+    """Segments (N, 4) in the working copy's pixels, and that copy's scale (work / input)."""
+    grey, scale = _work_grey(image, work_side, upsample)
+    return _segments_of(grey, min_length, lines), scale
+
+
+def edge_fit(seg: np.ndarray, grey: np.ndarray, reach: float = 2.0, step: float = 1.0
+             ) -> np.ndarray:
+    """Each segment's line refitted to its edge: (N, 4) endpoints moved onto the line fitted.
+
+    A line finder's segment is fitted to a region of pixels of like gradient direction (LSD, on a
+    copy smoothed and reduced by its own `scale`), good to a fraction of a degree; the edge
+    itself is sharper. Every `step` pixels along the segment, the gradient magnitude is sampled
+    across it within `reach` and its maximum located to sub-pixel (parabola); the line is the
+    magnitude-weighted total least squares fit to those points, and the endpoints are projected
+    onto it. Segments with fewer than five usable samples keep their own line.
+    """
+    if len(seg) == 0:
+        return seg.copy()
+    g = grey.astype(np.float32)
+    mag = np.hypot(cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3))
+    p1, d = seg[:, :2], seg[:, 2:] - seg[:, :2]
+    length = np.hypot(d[:, 0], d[:, 1])
+    t = d / np.maximum(length, 1e-12)[:, None]
+    normal = np.column_stack([-t[:, 1], t[:, 0]])
+    count = np.maximum(np.ceil((length - 2.0) / step).astype(np.int64), 0)   # samples 1 .. L-1
+    idx = np.repeat(np.arange(len(seg)), count)
+    along = 1.0 + step * (np.arange(idx.size) - np.repeat(np.cumsum(count) - count, count))
+    offs = np.arange(-reach, reach + 1e-9, 0.5)
+    base = p1[idx] + along[:, None] * t[idx]                    # (S, 2) samples on the segment
+    pts = base[:, None, :] + offs[None, :, None] * normal[idx][:, None, :]   # (S, O, 2)
+    m = map_coordinates(mag, [pts[..., 1].ravel(), pts[..., 0].ravel()], order=1,
+                        mode="nearest").reshape(len(base), len(offs))
+    k = np.argmax(m, axis=1)
+    ok = (k > 0) & (k < len(offs) - 1)
+    s, k, idx, base = np.flatnonzero(ok), k[ok], idx[ok], base[ok]
+    a, b, c = m[s, k - 1], m[s, k], m[s, k + 1]
+    den = a - 2.0 * b + c
+    delta = np.clip(np.where(np.abs(den) > 1e-6, 0.5 * (a - c) / np.where(den == 0, 1, den), 0.0),
+                    -0.5, 0.5)
+    q = base + ((offs[k] + 0.5 * delta))[:, None] * normal[idx]  # sub-pixel edge points
+    n = len(seg)
+    wsum = np.bincount(idx, weights=b, minlength=n)
+    enough = np.bincount(idx, minlength=n) >= 5
+    wsafe = np.where(wsum > 0, wsum, 1.0)
+    cx = np.bincount(idx, weights=b * q[:, 0], minlength=n) / wsafe
+    cy = np.bincount(idx, weights=b * q[:, 1], minlength=n) / wsafe
+    dx, dy = q[:, 0] - cx[idx], q[:, 1] - cy[idx]
+    sxx = np.bincount(idx, weights=b * dx * dx, minlength=n)
+    syy = np.bincount(idx, weights=b * dy * dy, minlength=n)
+    sxy = np.bincount(idx, weights=b * dx * dy, minlength=n)
+    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)              # the fitted line's direction
+    u = np.column_stack([np.cos(theta), np.sin(theta)])
+    centre = np.column_stack([cx, cy])
+    e1 = centre + np.sum((seg[:, :2] - centre) * u, axis=1)[:, None] * u
+    e2 = centre + np.sum((seg[:, 2:] - centre) * u, axis=1)[:, None] * u
+    return np.where((enough & (wsum > 0))[:, None], np.hstack([e1, e2]), seg)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -350,8 +419,8 @@ def detect(
     """
     t0 = time.perf_counter()
     h_in, w_in = image.shape[:2]
-    seg_px, scale = detect_segments(image, work_side=work_side, upsample=upsample,
-                                    lines=lines)
+    grey, scale = _work_grey(image, work_side, upsample)
+    seg_px = _segments_of(grey, None, lines)
     n = len(seg_px)
     if n < 4:
         raise StiacciatoError(f"no vanishing point: only {n} straight segments in the picture "
@@ -374,7 +443,11 @@ def detect(
     best = 0
     mask = owner == best
     if refine_deg > 0:
-        ref = _angular_refit(seg, vps, refine_deg, ambiguous)[best]
+        fine = (edge_fit(seg_px, grey) - np.tile(centre, 2)) / f
+        ref = vps
+        for window in ANNEAL:
+            ref = _angular_refit(fine, ref, window * refine_deg, ambiguous)
+        ref = ref[best]
         if _inside(ref[None], lim)[0]:
             vps[best] = ref
     v = vps[best][:2] / vps[best][2]
