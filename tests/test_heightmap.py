@@ -164,6 +164,24 @@ def test_height_at_reads_the_heightmap(scene):
     assert {q.label: q for q in hm.planes}["bird"].depth == 0
 
 
+def test_height_at_on_background_reads_grey_0_and_is_warned(tmp_path):
+    """The spec: g is read from the heightmap at that pixel, and uncovered pixels are 0. So the
+    region lies at the background's level: built, as an outside implementation would, and
+    named in the warnings (pointing at background is almost always a slip)."""
+    root = write_job(tmp_path / "job", TOML.replace("height_at = [300, 250]",
+                                                    "height_at = [100, 5]"), SHAPES)
+    job = load(root)
+    assert job.labels[5, 100] == 0
+    hm, _, _ = stage.compute(job)
+    k = job.names.index("bird") + 1
+    assert {q.label: q for q in hm.planes}["bird"].g_ref == 0.0
+    assert np.all(hm.g[job.labels == k] == 0.0)
+    assert hm.report["regions"]["bird"]["g_ref"] == 0.0
+    assert any(w.startswith("region 'bird' has reference grey 0 at ")
+               and "its height_at [100, 5] reads grey 0 there (background" in w
+               for w in hm.report["warnings"]), hm.report["warnings"]
+
+
 def test_circle_and_painting_order(scene):
     job, hm = scene
     k = job.names.index("angel") + 1

@@ -143,11 +143,19 @@ def _lamp_contact(root: Path, point: str) -> None:
     ("[600, 1700]", "[600, 1700]", "y = 1700 is beyond -800..1600"),
     ("[600, -6571]", "[600, -6571]", "y = -6571 is beyond -800..1600"),
 ])
-def test_a_mistyped_contact_far_outside_is_refused(piazza, command, point, shown, why):
+def test_a_mistyped_contact_far_outside_is_built_and_warned(piazza, command, point, shown, why):
+    """The spec bounds no contact (the master's function is evaluated anywhere), so an outside
+    implementation builds it: so does this one, naming the likely typo in the warnings."""
     _lamp_contact(piazza, point)
-    refused(run(command, piazza), f"{piazza / 'job.toml'} region 'lamp': ", f"contact {shown}",
-            "1200x800 picture", why)
-    assert not (piazza / "out").exists()
+    result = run(command, piazza, *(["--until", "heightmap"] if command == "build" else []))
+    assert result.exit_code == 0, result.output
+    warning = (f"warning: region 'lamp': contact {shown} lies farther outside the 1200x800 "
+               f"picture than its own size ({why}): a mistyped coordinate?")
+    assert warning in result.output, result.output
+    if command == "build":
+        rep = json.loads((piazza / "out" / "report.json").read_text())
+        assert rep["regions"]["lamp"]["contact"] == json.loads(shown)
+        assert any("lies farther outside" in w for w in rep["warnings"])
 
 
 @pytest.mark.parametrize("point", ["[600, -100]", "[-1200, 65.71]", "[2400, 65.71]"])
@@ -156,6 +164,7 @@ def test_a_contact_a_little_outside_the_frame_is_accepted(piazza, point):
     _lamp_contact(piazza, point)
     result = run("check", piazza)
     assert result.exit_code == 0, result.output
+    assert "lies farther outside" not in result.output
 
 
 # --- 4. sizes given on the command line are the option's, not job.toml's ---------------------

@@ -432,3 +432,17 @@ def test_a_profile_for_another_kind_of_machine_is_refused(tmp_path, profile, por
     r = CliRunner().invoke(main, ["send", str(f), "--port", *port.split(), "--profile", profile,
                                   "-q"])
     assert r.exit_code == 2 and message in r.stderr and r.stderr.count("\n") == 1
+
+
+@pytest.mark.parametrize("table, needle", [
+    ("[relief]\ndept_mm = 5\n", "unknown key 'dept_mm'"),
+    ("[solid]\nerror = 0.1\n", "unknown key 'error'"),
+    ("[gcode]\nstepover = 0.3\n", "unknown key 'gcode.stepover'"),
+    ("[relief]\nwidth_mm = -5\n", "width_mm"),
+])
+def test_later_stages_tables_are_checked_by_a_heightmap_build_too(tmp_path, table, needle):
+    """The spec: unknown keys are errors, not silently ignored; a build that stops at the
+    heightmap does not read [relief], [solid] or [gcode], but a typo there is still refused."""
+    root = job(tmp_path, BASE + table)
+    refused(run("build", root, "--until", "heightmap"), str(root / "job.toml"), needle)
+    no_out(root)

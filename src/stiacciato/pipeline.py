@@ -147,6 +147,7 @@ def build(
     t0 = time.perf_counter()
     root = resolve_root(job_dir)
     cfg = config_mod.read(root / "job.toml")
+    _check_tables(cfg, dict(options or {}))
     out_dir = Path(out).resolve() if out is not None else root / "out"
     if out_dir.exists() and not out_dir.is_dir():
         raise StiacciatoError("the output folder is a file", file=out_dir)
@@ -240,6 +241,18 @@ def build(
             _remove_if_empty(out_dir)
     return BuildResult(out_dir=out_dir, report=report, ran=tuple(ran), skipped=tuple(skipped),
                        results=results)
+
+
+def _check_tables(cfg: JobConfig, options: dict[str, Any]) -> None:
+    """Every build checks the later stages' tables, `--until heightmap` too: the spec makes
+    unknown keys errors, not silently ignored (tool names wait for the gcode stage's profile)."""
+    from .fab import stage as gcode_stage
+    from .mesh import stage as solid_stage
+    from .relief import settings as relief_settings
+
+    relief_settings.parse(cfg.tables.get("relief"), options, file=cfg.path)
+    solid_stage.parse(cfg.tables.get("solid"), options, file=cfg.path)
+    gcode_stage.parse(cfg.tables.get("gcode"), options.get("gcode"), file=cfg.path)
 
 
 def profile_for(job_dir: str | Path, profile: str | None = None) -> profiles_mod.Profile:

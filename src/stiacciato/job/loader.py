@@ -71,7 +71,6 @@ def load(job_dir: str | Path) -> Job:
         labels, names = labelmap.read(cfg.labels, cfg.regions, (width, height))
         files.append(cfg.labels)
 
-    _check_contacts(cfg, width, height)
     regions = tuple(cfg.regions.get(n) or RegionSpec(label=n, declared=False) for n in names)
     return Job(root=root, config=cfg, image=image, labels=labels, names=names, regions=regions,
                lines=tuple(lines), files=tuple(files), annotations=annotations)
@@ -89,28 +88,3 @@ def _no_shape(cfg: JobConfig, label: str, names: tuple[str, ...]) -> StiacciatoE
         hint = f"; every label in {where} has a table"
     return StiacciatoError(f"has a table in job.toml but no shape in {where}{hint}",
                            file=cfg.path, region=label)
-
-
-def _check_contacts(cfg: JobConfig, width: int, height: int) -> None:
-    """Refuse a contact point farther outside the picture than the picture's own size.
-
-    A contact may lie outside the frame (the frame cuts a figure's feet, so the floor point
-    below them is off the picture), but not by more than a picture's width or height: there it
-    is a mistyped coordinate (6000 for 600), which would silently set the region's grey from a
-    point nowhere near it. The spec fixes no bound; a vanishing point, which may lie far
-    outside, is not bounded.
-    """
-    for spec in cfg.regions.values():
-        if spec.contact is None:
-            continue
-        x, y = spec.contact
-        far = []
-        if not -width <= x <= 2 * width:
-            far.append(f"x = {x:g} is beyond {-width}..{2 * width}")
-        if not -height <= y <= 2 * height:
-            far.append(f"y = {y:g} is beyond {-height}..{2 * height}")
-        if far:
-            raise StiacciatoError(
-                f"contact [{x:g}, {y:g}] lies farther outside the {width}x{height} picture than "
-                f"its own size ({' and '.join(far)}): a mistyped coordinate?",
-                file=cfg.path, region=spec.label)

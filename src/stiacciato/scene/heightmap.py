@@ -6,9 +6,6 @@ map in row bands, from per-label coefficients, so memory stays bounded at 24 meg
 
 from __future__ import annotations
 
-
-
-
 import numpy as np
 
 from ..errors import StiacciatoError
@@ -49,15 +46,16 @@ def solve(job: Job, vp: Point) -> tuple[tuple[Plane, ...], list[planes.PlaneFunc
                                   "lies outside the picture)", file=toml, region=label)
         return s
 
-    def owner_at(label: str, point: Point) -> str:
+    def owner_at(label: str, point: Point) -> str | None:
+        """The region whose grey `height_at` reads; None on background, whose grey is 0 (legal
+        by the spec; the report's warnings name the region it leaves flat)."""
         x, y = nearest(point[0]), nearest(point[1])
         if not (0 <= y < labels.shape[0] and 0 <= x < labels.shape[1]):
             raise StiacciatoError(f"height_at {list(point)} lies outside the image", file=toml,
                                   region=label)
         k = int(labels[y, x])
         if k == 0:
-            raise StiacciatoError(f"height_at {list(point)} is background (grey 0): point at a "
-                                  "region", file=toml, region=label)
+            return None
         if names[k - 1] == label:
             raise StiacciatoError(f"height_at {list(point)} lies on the region itself",
                                   file=toml, region=label)
@@ -65,7 +63,7 @@ def solve(job: Job, vp: Point) -> tuple[tuple[Plane, ...], list[planes.PlaneFunc
 
     depends: dict[str, str | None] = {}
     masters: dict[str, str | None] = {}
-    height_from: dict[str, str] = {}
+    height_from: dict[str, str | None] = {}
     for label in names:
         spec = specs[label]
         masters[label] = spec.on
@@ -112,7 +110,8 @@ def solve(job: Job, vp: Point) -> tuple[tuple[Plane, ...], list[planes.PlaneFunc
         else:  # height_at
             owner = height_from[label]
             x, y = nearest(spec.height_at[0]), nearest(spec.height_at[1])
-            g_ref = min(1.0, max(0.0, functions[owner](float(x), float(y))))
+            g_ref = 0.0 if owner is None else min(1.0, max(0.0, functions[owner](float(x),
+                                                                                  float(y))))
             reference = farthest_from_v(s, labels, ptype)
         fn = planes.make(kind, vp, reference, g_ref, label, file=toml)
         functions[label] = fn
@@ -166,23 +165,50 @@ def build(job: Job, vp: Point) -> Heightmap:
     report = {"vanishing_point": [vp[0], vp[1]], "regions": regions,
               "background_pixels": background,
               "image_size": [int(job.labels.shape[1]), int(job.labels.shape[0])],
-              "warnings": _flattened(planes_, clipped)}
+              "warnings": _flattened(planes_, clipped, job)
+              + _far_contacts(job, *job.labels.shape[::-1])}
     return Heightmap(g=g, labels=job.labels, planes=planes_, vanishing_point=vp, report=report)
 
 
-def _flattened(planes_: tuple[Plane, ...], clipped: np.ndarray) -> list[str]:
+def _flattened(planes_: tuple[Plane, ...], clipped: np.ndarray, job: Job) -> list[str]:
     """Regions the spec's clipping leaves with no relief: a reference grey at or below 0 (a
-    contact at or beyond the horizon, or a master plane above it) puts the whole region at the
-    background's level, which is legal and almost always an annotation slip."""
+    contact at or beyond the horizon, a master plane above it, a `height_at` on background) puts
+    the whole region at the background's level, which is legal and almost always an annotation
+    slip."""
     out = []
+    specs = {s.label: s for s in job.regions}
     for p in planes_:
         if p.g_ref <= 0.0 and p.pixels:
             n = int(clipped[p.index])
+            at = specs[p.label].height_at
+            hint = (f"its height_at [{at[0]:g}, {at[1]:g}] reads grey 0 there (background, or "
+                    "a region at the horizon): point it at a region nearer the viewer"
+                    if at is not None else "check its contact, its master or the vanishing point")
             out.append(f"region '{p.label}' has reference grey {p.g_ref:.4g} at {_where(p)}: "
                        f"all its {p.pixels} pixels lie at the background's level"
-                       + (f" ({n} clipped to 0)" if n else "")
-                       + ", so it has no relief: check its contact, its master or the vanishing "
-                       "point")
+                       + (f" ({n} clipped to 0)" if n else "") + f", so it has no relief: {hint}")
+    return out
+
+
+def _far_contacts(job: Job, width: int, height: int) -> list[str]:
+    """Contacts farther outside the picture than its own size: legal (the spec bounds no
+    contact, and the master's function is evaluated anywhere), but there a contact is almost
+    always a mistyped coordinate (6000 for 600), setting the region's grey from a point nowhere
+    near it. A little outside is common: the frame cuts a figure's feet."""
+    out = []
+    for spec in job.regions:
+        if spec.contact is None:
+            continue
+        x, y = spec.contact
+        far = []
+        if not -width <= x <= 2 * width:
+            far.append(f"x = {x:g} is beyond {-width}..{2 * width}")
+        if not -height <= y <= 2 * height:
+            far.append(f"y = {y:g} is beyond {-height}..{2 * height}")
+        if far:
+            out.append(f"region '{spec.label}': contact [{x:g}, {y:g}] lies farther outside the "
+                       f"{width}x{height} picture than its own size ({' and '.join(far)}): a "
+                       "mistyped coordinate?")
     return out
 
 
