@@ -153,6 +153,16 @@ def test_refusals():
         livewire.snap_shapes(img, shapes)
 
 
+def test_seeds_outside_the_picture_are_refused_not_a_cv2_error():
+    # seeds drawn on a larger picture (a LabelMe file without imageWidth/imageHeight) left the
+    # region's crop empty, and cv2.GaussianBlur's assertion came out as a traceback
+    img = np.zeros((50, 60), np.uint8)
+    seeds = np.array([[100.0, 10.0], [140.0, 10.0], [120.0, 40.0]])
+    shapes = (Shape("lion", "polygon", seeds, {"livewire": True}),)
+    with pytest.raises(StiacciatoError, match=r"region 'lion'.*outside the picture \(60x50\)"):
+        livewire.snap_shapes(img, shapes, file="regions.json")
+
+
 def test_build_end_to_end_with_livewire_and_auto_v(tmp_path: Path):
     """A job with a livewire figure and `auto = true`: snapped contour, V detected, files out."""
     from stiacciato import pipeline

@@ -115,6 +115,9 @@ def snap(image: np.ndarray, seeds: np.ndarray, *, pad: int = PAD, seed_snap: int
     h, w = image.shape[:2]
     lo = np.maximum(np.floor(seeds.min(axis=0)).astype(int) - pad, 0)
     hi = np.minimum(np.ceil(seeds.max(axis=0)).astype(int) + pad + 1, [w, h])
+    if np.any(hi <= lo):          # an empty crop: cv2 would fail with an assertion, not a message
+        raise StiacciatoError(f"the livewire seeds lie outside the picture ({w}x{h}): drawn on "
+                              "another image?")
     crop = image[lo[1]:hi[1], lo[0]:hi[0]]
     feats = features(crop)
     mag = feats[3]
