@@ -141,6 +141,11 @@ def test_jog_cli_moves_and_sets_without_a_keyboard():
     (["--port", "sim://grbl", "--move", "Q=1"], "--move 'Q=1': give an axis and millimetres"),
     (["--port", "sim://grbl", "--at", "here"], "--at 'here': give X,Y in mm"),
     (["--port", "sim://grbl", "--set", "Z=1", "--set", "z2"], "--set Z is given twice"),
+    # the keys' values without the keys: the zero would be set where the tool stands, not there
+    (["--port", "sim://grbl", "--at", "14.7,200", "--z", "0", "--set", "Z0"],
+     "--at is where the keyboard's g key goes; without the keyboard go there with --move"),
+    (["--port", "sim://grbl", "--z", "-7.54", "--move", "Z=-1"],
+     "--z is what the keyboard's z key (or --probe) sets; without them give --set Z=-7.54"),
     (["--port", "sim://marlin", "--set", "Z0"], "sim://marlin is not a GRBL emulator"),
     (["--port", "sim://grbl", "--profile", "marlin-printer", "--set", "Z0"],
      "profile marlin-printer speaks marlin: jog drives GRBL mills"),

@@ -129,6 +129,17 @@ def command(port: str, baud: int | None, profile: str | None, no_dtr: bool, z_va
     if not (scripted or home or unlock) and not sys.stdin.isatty():
         raise StiacciatoError("jog reads keys from a terminal: run it on one, or give --move and "
                               "--set")
+    if scripted or not sys.stdin.isatty():
+        # --at and --z are the g and z keys' values: a script that gave them and no keys would
+        # set its zero wherever the tool happens to stand, not at the touch-off point
+        given_z = click.get_current_context().get_parameter_source("z_value") \
+            is not click.core.ParameterSource.DEFAULT
+        if at is not None:
+            raise StiacciatoError("--at is where the keyboard's g key goes; without the keyboard "
+                                  "go there with --move X=… --move Y=… (work mm from here)")
+        if given_z and plate_mm is None:
+            raise StiacciatoError(f"--z is what the keyboard's z key (or --probe) sets; without "
+                                  f"them give --set Z={z_value:g} where the tool touches")
     baud = baud or (ser.baud if ser is not None else 115200)
     dtr = not no_dtr and (ser.dtr if ser is not None else True)
     with open_link(port, baud, dtr=dtr) as link:
