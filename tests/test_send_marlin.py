@@ -345,3 +345,20 @@ def test_a_dry_run_never_touches_the_real_printers_journal(tmp_path):
                       printer_resume=True)
     assert stop2 is None, stop2
     assert res2.resumed_from == state.complete
+
+
+def test_a_printer_resume_can_be_rehearsed_on_the_emulator_from_its_url(tmp_path):
+    # every sim://marlin restarted when the port opened, so a dry run's --resume was always
+    # refused (and its journal marked the position lost): reset_on_open=0 keeps the board up
+    lines = printer_lines(600)
+    path = write(tmp_path, lines, "p.gcode")
+    with pytest.raises(StiacciatoError):
+        send_file(path, "sim://marlin?speed=5000&vanish_after=300", options={"temp_poll_s": 0})
+    tried = tmp_path / "tried.journal"          # the refusal marks its journal's position lost
+    tried.write_bytes(path.with_name("p.gcode.sim.journal").read_bytes())
+    with pytest.raises(StiacciatoError, match=r"the emulator keeps it with \?reset_on_open=0"):
+        send_file(path, "sim://marlin?speed=5000", resume=True, printer_resume=True,
+                  journal=tried, options={"temp_poll_s": 0})
+    res = send_file(path, "sim://marlin?speed=5000&reset_on_open=0", resume=True,
+                    printer_resume=True, options={"temp_poll_s": 0})
+    assert res.completed and res.resumed_from is not None and res.resumed_from > 0

@@ -182,7 +182,8 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
                 "boards reset then), so it has lost its position, and homing would crash the "
                 "nozzle into the part; this print cannot be resumed. For the next one, open the "
                 "port without the reset (--no-dtr, or `stty -F PORT -hupcl` while the board is "
-                "up)", file=program.path)
+                "up" + ("; the emulator keeps it with ?reset_on_open=0" if port.startswith("sim://")
+                        else "") + ")", file=program.path)
         checked = False
         if check and protocol == "grbl":
             streamer.check()

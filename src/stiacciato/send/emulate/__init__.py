@@ -39,6 +39,9 @@ OPTIONS: dict[str, tuple[tuple[str, ...], str]] = {
     "always_garble_n": (("marlin",), "count"),
     "no_ok_after_resend": (("marlin",), "flag"),
     "probe_z": (("grbl",), "mm"),          # machine Z of a touch plate's top (G38.2 meets it)
+    # 0: a board that keeps power and position when the port opens (stty -hupcl), without
+    # which a printer's --resume can never be rehearsed: every connection restarts the board
+    "reset_on_open": (_BOTH, "flag"),
 }
 
 
