@@ -54,6 +54,24 @@ def test_check_and_resume_flags(tmp_path):
     assert "checked ($C)" in r.output and "resumed after line" in r.output
 
 
+def test_a_printer_resume_warns_before_it_prints_not_at_the_end(tmp_path):
+    # "watch the first minutes" was only printed with the summary, once the print was done,
+    # and never when the resumed print stopped
+    gc = write(tmp_path, printer_lines(600), "p.gcode")
+    r = _run(str(gc), "--port", "sim://marlin?speed=5000&vanish_after=300", "-q")
+    assert r.exit_code == 2, r.output
+    r = _run(str(gc), "--port", "sim://marlin?speed=5000&reset_on_open=0&vanish_after=100",
+             "-q", "--resume", "--i-know-printer-resume")
+    assert r.exit_code == 2, r.output
+    assert "stiacciato: warning: resuming a print assumes" in r.output
+    assert r.output.index("warning: resuming") < r.output.index("stiacciato: error:")
+    r = _run(str(gc), "--port", "sim://marlin?speed=5000&reset_on_open=0", "-q", "--resume",
+             "--i-know-printer-resume")
+    assert r.exit_code == 0, r.output
+    assert r.output.count("watch the first minutes") == 1
+    assert r.output.index("watch the first minutes") < r.output.index("sent ")
+
+
 def test_refusals_are_one_line_exit_2(tmp_path):
     nc = write(tmp_path, cnc_lines(20))
     cases = [

@@ -270,7 +270,8 @@ def command(file: Path, port: str, protocol: str | None, baud: int | None, profi
                             rx_buffer=rx_buffer, window=window, printer_resume=printer_resume,
                             safe_z_mm=safe_z, cancel=cancel, on_progress=display,
                             on_pause=on_pause, mode="wait" if send_and_wait else "count",
-                            rehomed=rehomed, controls=keys)
+                            rehomed=rehomed, controls=keys,
+                            on_warning=lambda w: click.echo(f"stiacciato: warning: {w}", err=True))
         except SendStopped as stop:
             if not stop.cancelled:
                 raise

@@ -12,6 +12,7 @@ import re
 
 import signal
 import threading
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +36,8 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
               on_progress: ProgressFn | None = None, handle_signals: bool = True,
               mode: str = "count", options: dict[str, Any] | None = None,
               on_pause: PauseFn | None = None, rehomed: bool = False,
-              controls: Controls | None = None) -> SendResult:
+              controls: Controls | None = None,
+              on_warning: Callable[[str], None] | None = None) -> SendResult:
     """Stream the G-code file at `path` to `port` and return how it went.
 
     protocol/baud default from `profile`'s [serial] table (or from a sim:// port); `journal`
@@ -51,7 +53,9 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
     that stopped on an alarm that loses the position (hard limit, reset in motion) resumes
     only with `rehomed`: the operator says the machine was homed or the tool zeroed again.
     `controls` is polled as a GRBL job runs for override bytes to send (feed, rapids, spindle);
-    Marlin has no realtime overrides, so it is not asked.
+    Marlin has no realtime overrides, so it is not asked. `on_warning(text)` gets the
+    warnings known before the first line goes out (a printer resume's "watch the first
+    minutes") as the stream starts, not in the result hours later; without it they are there.
     """
     prof = _profiles.load(profile) if profile else None
     ser = prof.serial if prof is not None else None
@@ -168,7 +172,6 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
                                       on_progress=on_progress, on_pause=on_pause, **opts)
             if check:
                 warnings.append("Marlin has no check mode; --check was ignored")
-        streamer.warnings.extend(warnings)
         streamer.handshake()
         if resume and floor > 0 and getattr(streamer, "rebooted", False):
             # for good: a second try would open the port without the reset and go on from a
@@ -193,6 +196,11 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
             jr.start(file=str(program.path), sha256=program.sha256, protocol=protocol,
                      lines=len(program.lines), port=port, resume_from=floor or None)
             streamer.journal = jr
+        if on_warning is not None:
+            for w in warnings:
+                on_warning(w)
+        else:
+            streamer.warnings.extend(warnings)
         result = streamer.run(items, floor=floor)
         result.checked = checked
         result.resumed_from = floor if resume else None
