@@ -61,6 +61,9 @@ def test_every_key_the_format_knows_is_there(tmp_path: Path, painting: Path):
     from stiacciato.relief import settings
 
     known |= settings._KEYS
+    from stiacciato.mesh import stage as mesh_stage
+
+    known |= mesh_stage._KEYS             # [solid] max_error_mm was missing
     try:
         from stiacciato.fab import stage as fab_stage
 
@@ -68,7 +71,7 @@ def test_every_key_the_format_knows_is_there(tmp_path: Path, painting: Path):
     except ImportError:
         pass
     assert known <= keys, f"missing from the template: {sorted(known - keys)}"
-    for table in ("segmentation", "perspective", "relief", "gcode"):
+    for table in ("segmentation", "perspective", "relief", "solid", "gcode"):
         assert f"[{table}]" in text
     assert "[regions.floor]" in text
 

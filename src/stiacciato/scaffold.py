@@ -106,7 +106,8 @@ labelme = {_toml_string(labelme)}          # EITHER LabelMe polygons (created em
 # stiacciato = {{ foreground = 0.5, compression = 4.0 }}   # G below foreground divided by compression
 # gradient = {{ alpha = 0.1 }}    # gradient-domain compression strength
 
-# [solid]                       # the printable solid: see the README for its keys
+[solid]                         # the watertight solid (every key optional)
+# max_error_mm = 0.05           # how far the mesh may stray from the relief (at most 0.2)
 
 [gcode]                         # CNC and FDM output (every key optional)
 # direction = "x"               # raster direction: x | y | both
