@@ -74,10 +74,14 @@ def test_a_printer_resume_warns_before_it_prints_not_at_the_end(tmp_path):
 
 def test_refusals_are_one_line_exit_2(tmp_path):
     nc = write(tmp_path, cnc_lines(20))
+    report = tmp_path / "report.json"        # the wrong file of out/: an 'e62' is no E word
+    report.write_text('{\n "fingerprints": {\n  "heightmap": "85a1b2af36e62b796"\n }\n}\n')
     cases = [
         ([str(tmp_path / "missing.nc"), "--port", "sim://grbl"], "no such G-code file"),
         ([str(nc), "--port", "/dev/nonexistent-tty", "--protocol", "grbl"], "cannot open port"),
         ([str(nc), "--port", "sim://grbl", "--protocol", "tinyg"], "unknown protocol 'tinyg'"),
+        ([str(report), "--port", "sim://grbl"], "report.json: no line starts with a G or M command"),
+        ([str(report), "--port", "sim://marlin"], "no line starts with a G or M command"),
         ([str(nc), "--port", "/dev/ttyUSB9"], "which protocol?"),
         ([str(nc), "--port", "sim://cnc"], "unknown emulator"),
         ([str(nc), "--port", "sim://grbl", "--resume"], "no journal"),

@@ -16,7 +16,7 @@ from typing import Any
 
 from ..errors import StiacciatoError
 from ..files import read_bytes
-from ..gcode_words import COMMENT, WORD
+from ..gcode_words import COMMAND_LINE, COMMENT, WORD
 
 DEFAULT_RAPID_MM_MIN = 3000.0
 # The arc's plane for G17, G18 and G19: its first and second axes, the axis normal to it and the
@@ -54,13 +54,10 @@ def info(path: str | Path, rapid_mm_min: float = DEFAULT_RAPID_MM_MIN) -> dict[s
     text = data.decode("utf-8", errors="replace")
     if not text.strip():
         raise StiacciatoError("the file is empty: no G-code in it", file=path)
-    if not _COMMAND_LINE.search(text):       # job.toml, a LabelMe file: text, but no program
+    if not COMMAND_LINE.search(text):       # job.toml, a LabelMe file: text, but no program
         raise StiacciatoError("no line starts with a G or M command: this is not G-code",
                               file=path)
     return parse(text, rapid_mm_min, file=path)
-
-
-_COMMAND_LINE = re.compile(r"^[ \t]*(?:N\d+[ \t]*)?[GgMm]\d", re.M)
 
 
 def arc_centre(start: tuple[float, float], end: tuple[float, float], radius: float,

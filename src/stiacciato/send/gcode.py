@@ -13,7 +13,7 @@ from pathlib import Path
 
 from ..errors import StiacciatoError
 from ..files import read_bytes
-from ..gcode_words import WORD
+from ..gcode_words import COMMAND_LINE, WORD
 
 _PAREN = re.compile(r"\([^)]*\)")
 _MSG = re.compile(r"^MSG\s*,\s*(.*)$", re.I)
@@ -132,6 +132,11 @@ def load(path: str | Path, protocol: str) -> Program:
                               file=p, line=line_no) from None
     norm = grbl_text if protocol == "grbl" else marlin_text
     raw_lines = text.splitlines()
+    bare = [t for t in map(strip_comments, raw_lines) if t]
+    if bare and not any(COMMAND_LINE.match(t) or t.startswith("$") for t in bare):
+        # report.json was refused as "3D-printer G-code" for an 'e' in a hash on its line 831
+        raise StiacciatoError("no line starts with a G or M command (or a GRBL $ command): "
+                              "this is not G-code", file=p)
     lines: list[Line] = []
     pauses: dict[int, str] = {}
     bed = None
