@@ -1,0 +1,37 @@
+"""The README's command table against the commands themselves: a user reads the row, not --help."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from stiacciato.cli import main
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def _rows() -> dict[str, str]:
+    """command name -> its row's synopsis, from the `| command | what it does |` table."""
+    rows = {}
+    for line in README.read_text(encoding="utf-8").splitlines():
+        m = re.match(r"^\| `stiacciato ([a-z-]+)(.*?)` \|", line)
+        if m:
+            rows[m.group(1)] = m.group(2)
+    return rows
+
+
+@pytest.mark.parametrize("name", sorted(main.commands))
+def test_every_option_of_a_command_is_in_its_readme_row(name: str):
+    rows = _rows()
+    assert name in rows, f"`stiacciato {name}` has no row in the README's command table"
+    row = rows[name]
+    if "…]" in row or row.rstrip().endswith("…"):     # the row says it is not the whole list
+        return
+    words = set(re.findall(r"-{1,2}[a-z][a-z-]*", row))
+    # an option is there in any of its forms (-j N for --jobs; --lift/--no-lift as one)
+    missing = [p.opts[-1] for p in main.commands[name].params
+               if p.opts and p.opts[0].startswith("-") and "--help" not in p.opts
+               and not words & set(p.opts + p.secondary_opts)]
+    assert not missing, f"`stiacciato {name}`: {missing} missing from its README row"
