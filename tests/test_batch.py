@@ -16,6 +16,7 @@ from click.testing import CliRunner
 
 from stiacciato import batch, pipeline
 from stiacciato.cli import main
+from stiacciato.errors import StiacciatoError
 from conftest import REPO, poly, write_job
 from test_heightmap import SHAPES, TOML
 
@@ -96,24 +97,45 @@ def test_options_every_job_would_refuse_are_refused_once(three):
 
 
 def _wait_for_group_to_die(pgid: int, timeout: float = 20.0) -> bool:
-    """SIGKILL is asynchronous: wait until no live (non-zombie) process of the group is left."""
-    from pathlib import Path
+    """SIGKILL is asynchronous: wait until no process of the group has a live thread left.
 
+    A process's leader thread turns zombie while its other threads (OpenCV's, the watcher's)
+    may still be exiting, and its files, hence its build lock, go only with the last of them;
+    so every thread counts, not the process's own state (which read Z too early, and the
+    rebuild below then found a lock still held, under load)."""
     deadline = time.time() + timeout
     while time.time() < deadline:
         alive = False
         for stat in Path("/proc").glob("[0-9]*/stat"):
             try:
                 fields = stat.read_text().rsplit(")", 1)[1].split()
+                if int(fields[2]) != pgid:
+                    continue
+                states = [t.read_text().rsplit(")", 1)[1].split()[0]
+                          for t in stat.parent.glob("task/*/stat")]
             except (OSError, IndexError):
                 continue
-            if int(fields[2]) == pgid and fields[0] != "Z":
+            if any(st not in ("Z", "X") for st in states):
                 alive = True
                 break
         if not alive:
             return True
         time.sleep(0.05)
     return False
+
+
+def _holders(root: Path) -> list[str]:
+    """Processes with a file open below root, and their state and group (for a failure)."""
+    out = []
+    for fd_dir in Path("/proc").glob("[0-9]*/fd"):
+        try:
+            links = [os.readlink(f) for f in fd_dir.iterdir()]
+            stat = (fd_dir.parent / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if any(str(root) in link for link in links):
+            out.append(f"pid {fd_dir.parent.name} state {stat[0]} ppid {stat[1]} pgrp {stat[2]}")
+    return out
 
 
 def _big_jobs(root: Path, n: int) -> None:
@@ -206,7 +228,7 @@ def test_killing_a_batch_leaves_no_half_written_outputs(tmp_path):
         time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
-    _wait_for_group_to_die(proc.pid)
+    assert _wait_for_group_to_die(proc.pid, timeout=60.0), _holders(root)
     published = 0
     for k in range(6):
         out = root / f"j{k}" / "out"
@@ -228,7 +250,10 @@ def test_killing_a_batch_leaves_no_half_written_outputs(tmp_path):
     assert published >= 1
     # the next build cleans what the killed workers left in their hidden staging folders
     for k in range(6):
-        pipeline.build(root / f"j{k}", until="heightmap")
+        try:
+            pipeline.build(root / f"j{k}", until="heightmap")
+        except StiacciatoError as err:
+            raise AssertionError(f"{err}; open by: {_holders(root)}") from None
         assert not list((root / f"j{k}" / "out").glob(".build-*"))
 
 
