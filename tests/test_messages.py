@@ -116,6 +116,11 @@ def test_did_you_mean():
     assert did_you_mean("bird", ["bird ", "birds"]).startswith("; did you mean 'bird '?")
     assert did_you_mean("bird", ["bird"]) == ""          # itself is no suggestion
     assert did_you_mean("xyz", ["floor"]) == ""
+    # a name cut short: the one candidate it begins (difflib finds 'grbl' too far from it)
+    assert did_you_mean("grbl", ["ender-3", "grbl-router", "polyjet"]) == \
+        "; did you mean 'grbl-router'?"
+    assert did_you_mean("pr", ["prusa-mk4"]) == ""              # too short to say
+    assert did_you_mean("mar", ["marlin-printer", "marble-mill"]) == ""   # two begin so
 
 
 # --- 3. a contact point far outside the picture (jobs/piazza, 1200 x 800) --------------------

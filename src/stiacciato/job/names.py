@@ -36,6 +36,9 @@ def did_you_mean(word: str, candidates: Iterable[str]) -> str:
         best = by_key[key]
         return f"; did you mean {best!r}? (the two differ only in spaces or capitals)"
     close = get_close_matches(key, list(by_key), n=1)
+    if not close:   # a name cut short ('grbl' for 'grbl-router'), when only one begins so
+        close = [k for k in by_key if len(key) >= 3 and k.startswith(key)]
+        close = close if len(close) == 1 else []
     return f"; did you mean {by_key[close[0]]!r}?" if close else ""
 
 
