@@ -124,7 +124,10 @@ def test_no_vanishing_point_is_a_comment_not_a_guess(tmp_path: Path):
     cv2.imwrite(str(flat), np.full((120, 160), 128, np.uint8))
     s = scaffold(flat, tmp_path / "job")
     assert s.vanishing_point is None and "no vanishing point" in s.refusal
-    assert "# vanishing_point = [x, y]      # the detector found none" in s.job_toml.read_text()
+    text = s.job_toml.read_text()
+    assert "# vanishing_point = [x, y]\n#   the detector found none: no vanishing point" in text
+    why = text.split("# vanishing_point = [x, y]\n", 1)[1].split("\n# OR", 1)[0].splitlines()
+    assert len(why) > 1 and all(len(line) <= 96 and line.startswith("#   ") for line in why)
 
 
 def test_cli(tmp_path: Path, painting: Path):

@@ -10,6 +10,7 @@ its report; uncommented, V is fixed; replaced by lines, the build also checks th
 from __future__ import annotations
 
 import json
+import textwrap
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -126,7 +127,8 @@ def _suggestion(detected, refusal: str | None) -> str:
     if detected is None:
         if not refusal:
             return "# vanishing_point = [x, y]"
-        return f"# vanishing_point = [x, y]      # the detector found none: {' '.join(refusal.split())}"
+        why = textwrap.wrap(f"the detector found none: {' '.join(refusal.split())}", 92)
+        return "# vanishing_point = [x, y]\n" + "\n".join(f"#   {line}" for line in why)
     x, y = detected.point
     return (f"# vanishing_point = [{x:.1f}, {y:.1f}]   # suggested by the detector: "
             f"{detected.inliers} converging segments, confidence {detected.confidence:.2f}")
