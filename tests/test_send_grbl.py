@@ -402,3 +402,19 @@ def test_an_error_stop_holds_before_the_reset_so_the_position_is_kept(tmp_path):
     assert emu.events.index("hold") < emu.events.index("reset")
     res, stop = run(grbl(speed=50.0), path, "grbl", resume=True)
     assert stop is None and res.completed
+
+
+def test_nothing_is_sent_behind_a_block_that_writes_eeprom(tmp_path):
+    # G10 L2/L20, G28.1 and G30.1 write EEPROM with the AVR's interrupts off: every byte that
+    # reaches GRBL meanwhile is lost, and a line that loses bytes can still parse as another
+    # move (grbl config.h asks senders to wait for the `ok` of such a block). With the planner
+    # empty the write starts at once, while the lines streamed behind it are on the wire.
+    lines = ["G21", "G90", "G10 L2 P1 X1 Y2 Z0", "G55", "G10 L20 P2 X0 Y0 Z0"] \
+        + cnc_lines(120)[4:] + ["G28.1", "G30.1", "G0 X1"]
+    emu = grbl(speed=400.0, baud=115200)
+    res, stop = run(emu, write(tmp_path, lines), "grbl")
+    assert stop is None, stop
+    assert emu.eeprom_lost == 0 and emu.overruns == 0
+    assert emu.events.count("eeprom") == 4
+    assert emu.offsets[54] == [1.0, 2.0, 0.0]                 # P1 is G54
+    assert emu.log == expected(lines, "grbl")

@@ -103,6 +103,15 @@ SYNC_POLL_S = 0.2         # status polls while waiting on the machine with polli
 # that stays full, then refills in milliseconds.
 SYNC_S = 1.0
 POS_TOL_MM = 0.02         # reported vs programmed position: about a step, far less than a stop
+# Blocks that write GRBL's EEPROM (coordinate data): the AVR turns interrupts off for the write
+# and every byte arriving meanwhile is lost; GRBL's config.h asks senders to wait for their `ok`
+# before sending more (FORCE_BUFFER_SYNC_DURING_EEPROM_WRITE syncs only the planner).
+_EEPROM_WRITE = re.compile(r"G0*(?:10(?![0-9])|28\.10*|30\.10*)(?![0-9.])", re.I)
+
+
+def writes_eeprom(text: str) -> bool:
+    """Does this (stripped) line write GRBL's EEPROM: G10 L2/L20, G28.1 or G30.1?"""
+    return _EEPROM_WRITE.search(text) is not None
 
 
 def error_text(code: int) -> str:
@@ -386,7 +395,7 @@ class GrblStreamer(Streamer):
         inflight = 0
         i = 0
         acked_motion: deque[int] = deque(maxlen=64)
-        sync_wait = False                            # a `$` line is out: nothing else goes
+        sync_wait = False                # a `$` or EEPROM-writing line is out: nothing else goes
         next_poll = time.monotonic()
         last_ack_t = time.monotonic()
         last_rx_t = time.monotonic()
@@ -452,6 +461,9 @@ class GrblStreamer(Streamer):
                 if items[i].number:
                     self.sent += 1
                 i += 1
+                if writes_eeprom(text):
+                    sync_wait = True             # bytes arriving during its write are lost
+                    break
                 if self.mode == "wait":
                     break
             now = time.monotonic()
@@ -489,7 +501,7 @@ class GrblStreamer(Streamer):
                 idx, nbytes = pending.popleft()
                 inflight -= nbytes
                 ln = items[idx]
-                if items[idx].text.startswith("$"):
+                if items[idx].text.startswith("$") or writes_eeprom(items[idx].text):
                     sync_wait = False
                 if msg.startswith("error:"):
                     code = code_of(msg)

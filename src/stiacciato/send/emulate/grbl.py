@@ -21,6 +21,10 @@ machine coordinates as `[PRB:x,y,z:1]` and only then acknowledges the line; no c
 the travel is ALARM:5 (G38.2/G38.4) and `[PRB:…:0]`. `Pn:P` is in the status while touching.
 Overrides (0x90-0x9D): feed and spindle 10-200 %, rapids 100/50/25 %, applied to each block as
 it starts (jogs excepted), `Ov:` in the status when they change and now and then.
+G10 L2/L20, G28.1 and G30.1 write EEPROM, as settings.c does: the parser first runs the planner
+empty (FORCE_BUFFER_SYNC_DURING_EEPROM_WRITE), then the AVR writes with interrupts off, and
+every byte that reaches the UART meanwhile is lost (config.h: GUIs must wait for the `ok` of
+such a block before sending more); the `ok` comes once the write is done.
 """
 
 from __future__ import annotations
@@ -46,6 +50,10 @@ _GROUP = {**{g: "motion" for g in (0, 1, 2, 3, 38.2, 38.3, 38.4, 38.5, 80)},
           **{g: "feedmode" for g in (93, 94)},
           **{g: "nonmodal" for g in (4, 10, 28, 28.1, 30, 30.1, 53, 92, 92.1)}}
 _NUM = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)")
+# Blocks that write EEPROM (coordinate data: settings_write_coord_data), and how long the AVR
+# keeps interrupts off for it: N_AXIS floats and a checksum byte, ~3.4 ms a byte.
+_EEPROM_WRITE = re.compile(r"G(?:10(?![0-9])|28\.1|30\.1)(?![0-9])")
+EEPROM_WRITE_S = (3 * 4 + 1) * 0.0034
 
 
 @dataclass
@@ -91,6 +99,7 @@ class GrblEmulator(Emulator):
         self.max_unacked = 0              # most bytes received and not yet acknowledged
         self.max_ring = 0
         self.overruns = 0                 # bytes lost because the ring was full
+        self.eeprom_lost = 0              # of those, line bytes that came during an EEPROM write
         self.acks = 0
         self.spindle = "M5"
         self.settings: dict[int, float] = {10: 2.0 if report_buffer else 1.0, 110: rapid_mm_min}
@@ -118,6 +127,8 @@ class GrblEmulator(Emulator):
         self._block_from = [0.0, 0.0, 0.0] if initial else list(self.pos)
         self.flow: str | None = None     # M0 under way: "sync", then "hold", then "resumed"
         self.dwell_until: float | None = None   # a G4 being waited out, with its ok still owed
+        self.eeprom_until: float | None = None  # an EEPROM write under way (interrupts off)
+        self._eeprom_block: Block | None = None  # the block that writes it, queued once done
         self.probing: tuple[float, list[float], list[float] | None] | None = None  # end, stop, hit
         self._stale: str | None = None   # the stale report to send before the next ok
         if initial:
@@ -162,6 +173,12 @@ class GrblEmulator(Emulator):
 
     # -- bytes in --------------------------------------------------------------------------
     def on_byte(self, b: int) -> None:
+        if self.eeprom_until is not None and time.monotonic() < self.eeprom_until:
+            # interrupts are off for the EEPROM write: the byte is lost (a `?` with it: harmless)
+            if not self.is_realtime(b):
+                self.overruns += 1
+                self.eeprom_lost += 1
+            return
         if b == 0x3F:      # ?
             self.pending_status += 1
             return
@@ -350,6 +367,8 @@ class GrblEmulator(Emulator):
         text = self.linebuf.decode("ascii", errors="replace")
         if self.flow is not None:
             return self._program_pause(text)
+        if self.eeprom_until is not None:
+            return self._eeprom_done(text, now)
         if self.faults.stale_status_ack == self.acks + 1 and self._stale is None:
             self._stale = self._status()
         if self.overflow:
@@ -363,6 +382,9 @@ class GrblEmulator(Emulator):
         if self.state in ("Alarm", "Jog"):
             self._ack(text, 9)       # G-code is locked out during an alarm or a jog
             return True
+        writes = not self.check and _EEPROM_WRITE.search(text) is not None
+        if writes and not self._synced():
+            return False             # FORCE_BUFFER_SYNC_DURING_EEPROM_WRITE: planner empty first
         err, block = self._parse(text)
         if err:
             self._ack(text, err)
@@ -372,6 +394,11 @@ class GrblEmulator(Emulator):
             self.log.append(text)
             self._ack(text, 0)
             return True
+        if writes:
+            self.eeprom_until = now + EEPROM_WRITE_S
+            self._eeprom_block = block
+            self.events.append("eeprom")
+            return False
         if block is not None and block.dwell:
             return self._dwell(text, block, now)
         if block is not None and block.probe is not None:
@@ -385,6 +412,19 @@ class GrblEmulator(Emulator):
             if block.pause:
                 self.flow = "sync"
                 return self._program_pause(text)
+        self.log.append(text)
+        self._ack(text, 0)
+        return True
+
+    def _eeprom_done(self, text: str, now: float) -> bool:
+        """The EEPROM write of a G10/G28.1/G30.1 ends: interrupts back on, the block acknowledged."""
+        if now < self.eeprom_until:
+            return False
+        self.eeprom_until = None
+        if self._eeprom_block is not None:
+            self.planner.append(self._eeprom_block)
+            self.state = "Run"
+        self._eeprom_block = None
         self.log.append(text)
         self._ack(text, 0)
         return True
