@@ -8,7 +8,7 @@ from functools import reduce
 import pytest
 
 from stiacciato.errors import StiacciatoError
-from stiacciato.send import Cancel, send_file
+from stiacciato.send import Cancel, SendStopped, send_file
 from stiacciato.send import journal as jr
 from stiacciato.send.gcode import marlin_checksum, marlin_frame
 from stiacciato.send.emulate import MarlinEmulator
@@ -362,3 +362,23 @@ def test_a_printer_resume_can_be_rehearsed_on_the_emulator_from_its_url(tmp_path
     res = send_file(path, "sim://marlin?speed=5000&reset_on_open=0", resume=True,
                     printer_resume=True, options={"temp_poll_s": 0})
     assert res.completed and res.resumed_from is not None and res.resumed_from > 0
+
+
+def test_a_line_longer_than_marlin_s_command_buffer_is_refused_before_the_port_opens(tmp_path):
+    # Marlin keeps the first MAX_CMD_SIZE - 1 (95) characters of a line and drops the rest,
+    # its `*checksum` with them: every copy draws a Resend, and the job used to stop after ten
+    # of them blaming a noisy link. The frame is `N<n> <text>*<cs>`.
+    long_msg = "M117 " + "x" * 90
+    lines = ["G28", "G1 X1 F600", long_msg, "G1 X2"]
+    emu = marlin()
+    try:
+        with pytest.raises(StiacciatoError, match="95") as err:
+            send_file(write(tmp_path, lines, "p.gcode"), emu.port, "marlin",
+                      options={"temp_poll_s": 0})
+    finally:
+        emu.stop()
+    assert err.value.line == 3 and not isinstance(err.value, SendStopped)
+    assert emu.log == []                       # nothing went out
+    fits = "M117 " + "x" * (95 - len("N9999999  *255") - 4)
+    res, stop = run(marlin(), write(tmp_path, lines[:2] + [fits], "q.gcode"), "marlin")
+    assert stop is None and res.completed

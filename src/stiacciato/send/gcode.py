@@ -21,6 +21,11 @@ _MSG = re.compile(r"^MSG\s*,\s*(.*)$", re.I)
 # (a zero time, `M0 S0`, waits for the user like a bare M0)
 _TIMED_PAUSE = re.compile(r"^M0*[01]\s+[PS]\s*\+?0*(?:[1-9]|\.\d*[1-9])", re.I)
 MOTION_G = {0.0, 1.0, 2.0, 3.0}
+# Marlin keeps the first MAX_CMD_SIZE - 1 = 95 characters of a line (queue.cpp) and drops the
+# rest, its `*checksum` with them: such a line draws a Resend for ever. Our frame adds
+# `N<n> ` and `*<cs>` around the text; n is given room for 7 digits.
+MARLIN_LINE_MAX = 95
+MARLIN_TEXT_MAX = MARLIN_LINE_MAX - len("N9999999 ") - len("*255")
 # Commands whose completion may legitimately take minutes (homing, probing, heating, waiting;
 # M0/M1 wait for the user, and a printer with keep-alives off says nothing meanwhile).
 LONG_COMMANDS = ("G28", "G29", "M109", "M190", "M400", "M600", "G4", "M303", "M0", "M1")
@@ -160,6 +165,11 @@ def load(path: str | Path, protocol: str) -> Program:
             t = re.sub(r"^[Nn]\d+\s*", "", t)  # we number lines ourselves
             if not t:
                 continue
+        if protocol == "marlin" and len(t) > MARLIN_TEXT_MAX:
+            raise StiacciatoError(f"line is {len(t)} characters: Marlin keeps {MARLIN_LINE_MAX} "
+                                  "of a line and drops the rest, the checksum with it, so it "
+                                  f"would be asked for again and again (with the line number "
+                                  f"and checksum, at most {MARLIN_TEXT_MAX} fit)", file=p, line=i)
         lines.append(Line(i, t))
         if is_pause(t, protocol):
             pauses[i] = pause_message(raw_lines, i - 1, t, protocol)

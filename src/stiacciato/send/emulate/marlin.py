@@ -20,6 +20,7 @@ from .base import Emulator, Faults
 
 GREETING = ("start", "echo:Marlin 2.1.2.1 (emulated)", "echo:Last Updated: 2023-07-16",
             "echo:Free Memory: 5632  PlannerBufferBytes: 1568")
+MAX_CMD_SIZE = 96        # Marlin's command buffer: a line keeps its first MAX_CMD_SIZE - 1 chars
 _LINE = re.compile(r"^N(\d+)\s*(.*?)\s*(?:\*(\d+))?$")
 
 
@@ -88,7 +89,7 @@ class MarlinEmulator(Emulator):
             if raw:
                 self._receive(raw)
             return
-        if len(self._buf) < 96:
+        if len(self._buf) < MAX_CMD_SIZE - 1:   # queue.cpp: the rest of a long line is dropped
             self._buf.append(b)
 
     def _receive(self, raw: str) -> None:
