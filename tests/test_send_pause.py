@@ -333,3 +333,41 @@ def test_marlin_a_zero_time_pause_waits_for_the_user(tmp_path, text, user):
                     journal=False)
     assert stop is None, stop
     assert [p.line for p in asked] == ([6] if user else [])
+
+
+def test_marlin_without_m0_still_stops_for_the_operator_after_the_moves(tmp_path):
+    # Marlin compiles M0/M1 only with a display or EMERGENCY_PARSER (gcode.cpp: #if
+    # HAS_RESUME_CONTINUE); a bare board answers `echo:Unknown command: "M0 Swap"` and `ok`
+    # and prints on: the filament swap the file stops for used to pass unasked.
+    body = printer_lines(120)
+    lines = body[:60] + ["; MSG,Swap to the red filament", "M0 Swap", "G1 X5 Y5"] + body[60:]
+    path = write(tmp_path, lines, "p.gcode")
+    m0 = lines.index("M0 Swap") + 1
+    emu = marlin(speed=2000.0, resume_continue=False)
+    op = _Operator(emu)
+    res, stop = run(emu, path, "marlin", on_pause=op)
+    assert stop is None, stop
+    assert op.pauses == [Pause(line=m0, message="Swap to the red filament", command="M0 Swap",
+                               protocol="marlin")]
+    seen = op.seen[0]
+    cmds = [c for c in seen["executed"] if not c.startswith("M110")]
+    # asked once every move before it had run (an M400 waited for them), nothing after it sent
+    assert cmds == expected(lines[:m0], "marlin") + ["M400"]
+    assert seen["wire_at_return"].endswith(marlin_frame(len(cmds), "M400"))
+    assert seen["executed_after"] == seen["executed"]
+    assert [c for c in emu.executed if not c.startswith("M110") and c != "M400"] == \
+        expected(lines, "marlin")
+    assert res.completed and any("Unknown command" in w and "M0" in w for w in res.warnings)
+    st = jr.read(res.journal)
+    assert [r.get("line") for r in st.records if r["kind"] == "pause"] == [m0]
+
+
+def test_marlin_without_m0_declining_stops_before_the_next_line(tmp_path):
+    lines = ["G28", "G1 X1 F600", "M0 Swap", "G1 X5 Y5"]
+    path = write(tmp_path, lines, "p.gcode")
+    emu = marlin(speed=2000.0, resume_continue=False)
+    res, stop = run(emu, path, "marlin", on_pause=lambda p: False)
+    assert stop is not None and "pause on line 3" in str(stop)
+    assert "G1 X5 Y5" not in emu.log
+    st = jr.read(path.with_name("p.gcode.journal"))
+    assert st.complete == 2                       # --resume starts at the M0

@@ -10,7 +10,9 @@ a yes. M108 reaches a waiting M0 only with Marlin's EMERGENCY_PARSER enabled (ot
 command queue is stuck behind the M0 and only the printer's knob resumes it). M0/M1 take the
 long timeout: a printer with keep-alives off says nothing while it waits. Nothing is sent after
 an M0/M1 until it is acknowledged, whatever the window: lines queued behind it would run as soon
-as any M108 ends the wait, the cancel sequence's included.
+as any M108 ends the wait, the cancel sequence's included. A Marlin built without a display or
+EMERGENCY_PARSER has no M0/M1 (`echo:Unknown command: "M0"`, then `ok`): the streamer then
+pauses by itself, an M400 first so that the moves before it have run.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ _FATAL = ("halted", "kill", "stopped", "mintemp", "maxtemp", "thermal", "heating
 # Failed, Homing Failed, Failed to enable Bed Leveling, G2/G3 bad parameters, ...) means the
 # printer is not doing what the file assumes: printing on would go on over an unprobed bed, or
 # without an arc, and report the job as sent.
+_UNKNOWN = re.compile(r'^echo:\s*unknown command:\s*"?\s*M0*[01](?![0-9.])', re.IGNORECASE)
 _NOT_FATAL = ("last line", "checksum", "line number", "expected line", "format error",
               "unknown command", "volume.init", "openroot", "workdir", "open failed",
               "cannot open", "cannot enter", "error writing to file")
@@ -207,6 +210,8 @@ class MarlinStreamer(Streamer):
         same_req = 0
         timeouts = 0
         held_n = -1                               # line number of the pause already handled
+        ignored_n = -1                            # a pause the firmware called unknown
+        host_pause: tuple[Line, int] | None = None   # its pause line and our M400's number
         deadline = time.monotonic() + self.timeout
         next_temp = time.monotonic() + self.temp_poll if self.temp_poll else float("inf")
         while True:
@@ -217,8 +222,8 @@ class MarlinStreamer(Streamer):
                 resend_at = None                  # no ok came with the Resend: go on
             # 1. send — never past a user-wait pause: what follows it would run on an M108,
             # and the cancel sequence's M108 is one too (declining would run those lines)
-            while resend_at is None and len(inflight) < self.window and not any(
-                    s.line.number in self.program.pauses for s in inflight):
+            while resend_at is None and len(inflight) < self.window and host_pause is None \
+                    and not any(s.line.number in self.program.pauses for s in inflight):
                 if not to_send:
                     if queue_ix >= len(items):
                         break
@@ -331,6 +336,21 @@ class MarlinStreamer(Streamer):
                             self._complete = max(self._complete, s.line.number)  # the pause's ok
                         if self.journal:
                             self.journal.ack(s.line.number, self._complete)
+                    if s.n == ignored_n:
+                        # the printer has no M0 and went on: wait for its moves, then ask
+                        m400 = self._number(Line(0, "M400"))
+                        self._send(m400)
+                        inflight.append(m400)
+                        host_pause = (s.line, m400.n)
+                    elif host_pause is not None and s.n == host_pause[1]:
+                        pause_line = host_pause[0]
+                        why = self._hold_for_operator(pause_line, lambda: None,
+                                                      pause_line.number - 1)
+                        if why is not None:
+                            raise _Stop(why, pause_line.number - 1, kind="cancel")
+                        host_pause = None
+                        self._complete = max(self._complete, pause_line.number)
+                        now = time.monotonic()                  # the wait was not a stall
                 deadline = self._deadline_for(inflight[0]) if inflight else now + self.timeout
                 self._emit()
                 continue
@@ -375,6 +395,13 @@ class MarlinStreamer(Streamer):
                 continue
             if low.startswith("!!"):
                 raise _Stop(f"the printer stopped: {msg}", self._acked_line, kind="error")
+            if _UNKNOWN.match(msg) and inflight and inflight[0].line.number in self.program.pauses:
+                ignored_n = inflight[0].n
+                self.warnings.append(f"the printer answered line {inflight[0].line.number} "
+                                     f"with '{msg}' (a Marlin without a display or "
+                                     "EMERGENCY_PARSER has no M0/M1): the sender pauses there "
+                                     "itself, once an M400 has let the moves before it run; "
+                                     "resume from here, not from the printer")
             self.messages.append(msg)
 
     def _safe_complete(self, acked_motion: deque[int], s: _Sent) -> int:

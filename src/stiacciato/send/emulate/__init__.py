@@ -38,6 +38,8 @@ OPTIONS: dict[str, tuple[tuple[str, ...], str]] = {
     "stale_status_ack": (("grbl",), "count"),
     "always_garble_n": (("marlin",), "count"),
     "no_ok_after_resend": (("marlin",), "flag"),
+    "resume_continue": (("marlin",), "flag"),   # 0: a Marlin without M0/M1 (no display, no
+                                                # EMERGENCY_PARSER)
     "probe_z": (("grbl",), "mm"),          # machine Z of a touch plate's top (G38.2 meets it)
     # 0: a board that keeps power and position when the port opens (stty -hupcl), without
     # which a printer's --resume can never be rehearsed: every connection restarts the board

@@ -4,7 +4,9 @@ It answers as Marlin's GCodeQueue does: a bad checksum or an unexpected line num
 `Error:…`, `Resend: <last+1>` and `ok` (the `ok` can be switched off, as some firmwares omit
 it); long commands print `echo:busy: processing` every keep-alive interval; M109/M190 print
 temperature lines while they wait (S while heating up to it, R cooling down too). M0/M1 (M0_M1.cpp) echo their text and print `echo:busy:
-paused for user` until an M108 arrives, or until their P/S time runs out.
+paused for user` until an M108 arrives, or until their P/S time runs out. A build without a
+display or EMERGENCY_PARSER (`resume_continue=False`) has no M0/M1 at all: gcode.cpp compiles
+them only `#if HAS_RESUME_CONTINUE`, so they are `echo:Unknown command: "M0"` and an `ok`.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from .base import Emulator, Faults
 GREETING = ("start", "echo:Marlin 2.1.2.1 (emulated)", "echo:Last Updated: 2023-07-16",
             "echo:Free Memory: 5632  PlannerBufferBytes: 1568")
 MAX_CMD_SIZE = 96        # Marlin's command buffer: a line keeps its first MAX_CMD_SIZE - 1 chars
+_M0_M1 = ("M0", "M1", "M00", "M01")
 _LINE = re.compile(r"^N(\d+)\s*(.*?)\s*(?:\*(\d+))?$")
 
 
@@ -39,13 +42,14 @@ class MarlinEmulator(Emulator):
     def __init__(self, *, speed: float = 1.0, bufsize: int = 4, keepalive_s: float = 2.0,
                  heat_rate_c_s: float = 2.0, baud: int | None = None, latency_s: float = 0.0,
                  faults: Faults | None = None, reset_on_open: bool = True,
-                 home_s: float = 3.0) -> None:
+                 home_s: float = 3.0, resume_continue: bool = True) -> None:
         super().__init__(baud=baud, latency_s=latency_s, faults=faults, reset_on_open=reset_on_open)
         self.speed = speed
         self.bufsize = bufsize
         self.keepalive = keepalive_s / speed
         self.heat_rate = heat_rate_c_s * speed
         self.home_time = home_s / speed
+        self.resume_continue = resume_continue   # HAS_RESUME_CONTINUE: M0/M1 exist
         self.log: list[str] = []                 # accepted commands, in order
         self.executed: list[str] = []            # commands finished, in order
         self.executed_n: list[int | None] = []
@@ -230,7 +234,7 @@ class MarlinEmulator(Emulator):
                 self.next_temp_report = now
         elif head == "G4":
             self.busy_until = now + (vals.get("P", 0.0) / 1000.0 + vals.get("S", 0.0)) / self.speed
-        elif head in ("M0", "M1", "M00", "M01"):
+        elif head in _M0_M1 and self.resume_continue:
             self.wait_user = True
             self.next_keepalive = now + self.keepalive
             rest = cmd.text[len(head):].strip()
@@ -254,7 +258,8 @@ class MarlinEmulator(Emulator):
             x, y, z = self.pos
             self.emit(f"X:{x:.2f} Y:{y:.2f} Z:{z:.2f} E:0.00 Count X:0 Y:0 Z:0")
             self.emit("ok")
-        elif re.match(r"[GMT]\d", head) or head == "":
+        elif (re.match(r"[GMT]\d", head) or head == "") and \
+                (self.resume_continue or head not in _M0_M1):
             self.emit("ok")
         else:
             self.emit(f'echo:Unknown command: "{cmd.text}"')
