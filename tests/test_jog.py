@@ -271,3 +271,19 @@ def test_no_restart_or_no_offset_or_homing_leave_the_send_alone(tmp_path):
     with pytest.raises(StiacciatoError, match="GRBL is in alarm"):
         send_file(path, homing.port, "grbl", journal=False)
     homing.stop()
+
+
+def test_a_soft_reset_during_a_jog_loses_the_position_as_in_grbl():
+    # mc_reset() raises ALARM:3 in any motion state, a jog's included: a console that connects
+    # to a machine still jogging (its soft reset) finds it in alarm, and says so.
+    emu = grbl(speed=1.0, reset_on_open=False)
+    with open_link(emu.port, 115200) as link:
+        link.write(b"\x18")
+        j = jog.Jogger(link, boot_wait_s=1.0)
+        j.connect()
+        j.jog(feed=600.0, X=50.0)                       # five seconds of jog
+        assert j.where().state == "Jog"
+        with pytest.raises(StiacciatoError, match="alarm 3"):
+            jog.Jogger(link, boot_wait_s=1.0).connect()
+    assert emu.state == "Alarm" and 0.0 < emu.pos[0] < 50.0
+    emu.stop()

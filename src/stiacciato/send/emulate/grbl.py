@@ -265,9 +265,10 @@ class GrblEmulator(Emulator):
 
     def _soft_reset(self) -> None:
         # Reset while blocks execute loses position (ALARM:3); after a completed hold it doesn't.
-        if self.state == "Jog":          # a reset cancels a jog without losing position
+        # A jog is motion too (motion_control.c mc_reset: STATE_CYCLE | STATE_HOMING | STATE_JOG).
+        moving = self.state in ("Run", "Jog")
+        if self.state == "Jog":          # the steppers stop where the jog has got to
             self._stop_jog()
-        moving = self.state == "Run"
         alarm = self.state == "Alarm"
         self._reset_state()
         self.events.append("spindle-off")
