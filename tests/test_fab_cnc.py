@@ -645,3 +645,18 @@ def test_a_join_between_rest_runs_clears_every_pixel_it_passes_near():
     stock = np.full((rows, cols), -5.0, np.float32)
     (run,) = toolpath._linked([a, b], stock, tip, (0, 0), rows, tool("ball", 2.0), mm, 10.0)
     assert run[1:3, 2].tolist() == [-0.55, -0.55]
+
+
+def test_the_fingerprint_records_the_settings_as_given_not_the_defaults(tmp_path):
+    """Builds made before the settings became a dataclass recorded [gcode] and the options as
+    given. Recording every default as well changed every job's fingerprint with nothing
+    changed (FORMAT is what marks other G-code from the same inputs): each job's G-code was
+    rebuilt, a PrusaSlicer file with a new timestamp in it, so that the journal of a print
+    stopped before the upgrade no longer matched it and `send --resume` refused."""
+    ctx = fake_ctx(tmp_path, "grbl-router", {"stepover_mm": 1, "direction": "both"},
+                   {"rough": False, "allowance_mm": None})
+    assert stage.fingerprint(ctx)["settings"] == {"stepover_mm": 1, "direction": "both",
+                                                  "rough": False}
+    assert stage.settings(ctx).toolpath.stepover_mm == 1.0      # the settings still parsed
+    for profile in ("grbl-router", "prusa-mk4"):
+        assert stage.fingerprint(fake_ctx(tmp_path, profile))["settings"] == {}

@@ -11,10 +11,9 @@ split_tools (bool: one file per tool, the default when tools change; false: one 
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +44,9 @@ class GcodeSettings:
     split_tools: bool | None = None    # None: one file per tool when the tool changes
     simulate: bool = True              # prove the program by a simulated cut
     rapid_mm_min: float = DEFAULT_RAPID_MM_MIN   # for the time estimate
+    # the keys the job and the command line gave, as given: the fingerprint's record (defaults
+    # left out, as builds before this class recorded them, so their G-code stays up to date)
+    given: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
 
 def settings(ctx) -> GcodeSettings:
@@ -86,7 +88,7 @@ def parse(table: dict[str, Any] | None, options: dict[str, Any] | None = None,
         finish_tool=merged.get("finish_tool"), rough_tool=merged.get("rough_tool"),
         rough=bool(merged.get("rough", base.rough)))
     return GcodeSettings(tp, merged.get("split_tools"), bool(merged.get("simulate", True)),
-                         float(merged.get("rapid_mm_min", DEFAULT_RAPID_MM_MIN)))
+                         float(merged.get("rapid_mm_min", DEFAULT_RAPID_MM_MIN)), merged)
 
 
 _OPTION_NAMES = {"stepover_mm": "--stepover", "allowance_mm": "--allowance",
@@ -124,7 +126,7 @@ def fingerprint(ctx) -> dict[str, Any]:
     cfg = prof.fdm.slicer_config if prof.fdm is not None else None
     return {"format": FORMAT, "profile": prof.values, "kind": prof.kind,
             "slicer_config": file_digest(cfg) if cfg is not None else None,
-            "settings": dataclasses.asdict(settings(ctx))}
+            "settings": settings(ctx).given}
 
 
 def _relief_of(solid: Any) -> Relief:
