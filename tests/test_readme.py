@@ -27,7 +27,9 @@ def test_every_option_of_a_command_is_in_its_readme_row(name: str):
     rows = _rows()
     assert name in rows, f"`stiacciato {name}` has no row in the README's command table"
     row = rows[name]
-    if "…]" in row or row.rstrip().endswith("…"):     # the row says it is not the whole list
+    # a row ending in a bare … says it is not the whole list; `[--move AXIS=MM …]` is an
+    # option given again and again, and exempted the jog row, five options short, by accident
+    if re.search(r"(^|\s)…$", row.rstrip()):
         return
     words = set(re.findall(r"-{1,2}[a-z][a-z-]*", row))
     # an option is there in any of its forms (-j N for --jobs; --lift/--no-lift as one)
