@@ -72,6 +72,17 @@ def test_a_printer_resume_warns_before_it_prints_not_at_the_end(tmp_path):
     assert r.output.index("watch the first minutes") < r.output.index("sent ")
 
 
+def test_lowercase_line_numbers_are_g_code(tmp_path):
+    # the not-G-code pattern took `N10` for a line number and not `n10`, which GRBL reads
+    # alike: a lowercase program that streamed before was refused as "not G-code"
+    nc = tmp_path / "lower.nc"
+    nc.write_text("n10 g21 g90\nn20 g0 x1 y1\nn30 m30\n")
+    r = _run(str(nc), "--port", "sim://grbl?speed=2000", "-q")
+    assert r.exit_code == 0 and "sent 3 lines" in r.output, r.output
+    info = CliRunner().invoke(main, ["gcode-info", str(nc)])
+    assert info.exit_code == 0, info.output
+
+
 def test_refusals_are_one_line_exit_2(tmp_path):
     nc = write(tmp_path, cnc_lines(20))
     report = tmp_path / "report.json"        # the wrong file of out/: an 'e62' is no E word

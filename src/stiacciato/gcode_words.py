@@ -12,7 +12,7 @@ import re
 WORD = re.compile(r"([A-Za-z])\s*([-+]?(?:\d+\.?\d*|\.\d+))")   # a letter and its number
 COMMENT = re.compile(r"\([^)]*\)|;.*$")                           # ( ... ) and ; to the end
 # a line that starts with a G or M command: a file with none (job.toml, report.json) is no program
-COMMAND_LINE = re.compile(r"^[ \t]*(?:N\d+[ \t]*)?[GgMm]\d", re.M)
+COMMAND_LINE = re.compile(r"^[ \t]*(?:[Nn]\d+[ \t]*)?[GgMm]\d", re.M)
 
 # Every G and M word a default GRBL 1.1 build accepts (its wiki's "G-code commands" list; M56,
 # parking override, only with ENABLE_PARKING_OVERRIDE_CONTROL compiled in, so not here).
