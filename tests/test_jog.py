@@ -146,6 +146,8 @@ def test_jog_cli_moves_and_sets_without_a_keyboard():
      "--at is where the keyboard's g key goes; without the keyboard go there with --move"),
     (["--port", "sim://grbl", "--z", "-7.54", "--move", "Z=-1"],
      "--z is what the keyboard's z key (or --probe) sets; without them give --set Z=-7.54"),
+    (["--port", "sim://grbl", "--z", "-7.54", "--set", "Z=-7.54"],
+     "--set Z=... sets Z here already: drop --z"),
     (["--port", "sim://marlin", "--set", "Z0"], "sim://marlin is not a GRBL emulator"),
     (["--port", "sim://grbl", "--profile", "marlin-printer", "--set", "Z0"],
      "profile marlin-printer speaks marlin: jog drives GRBL mills"),

@@ -10,8 +10,8 @@ its report; uncommented, V is fixed; replaced by lines, the build also checks th
 from __future__ import annotations
 
 import json
-import textwrap
 import os
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 

@@ -137,6 +137,9 @@ def command(port: str, baud: int | None, profile: str | None, no_dtr: bool, z_va
         if at is not None:
             raise StiacciatoError("--at is where the keyboard's g key goes; without the keyboard "
                                   "go there with --move X=… --move Y=… (work mm from here)")
+        if given_z and plate_mm is None and any(a == "Z" for a, _ in zeros):
+            raise StiacciatoError("--z is what the keyboard's z key (or --probe) sets, and "
+                                  "--set Z=... sets Z here already: drop --z")
         if given_z and plate_mm is None:
             raise StiacciatoError(f"--z is what the keyboard's z key (or --probe) sets; without "
                                   f"them give --set Z={z_value:g} where the tool touches")

@@ -33,6 +33,7 @@ class MeshSettings:
 
 
 def settings(ctx: Any) -> MeshSettings:
+    """[solid] under the command line's --max-error-mm, as the stage and `check` read it."""
     config = ctx.config
     return parse(config.tables.get("solid"), ctx.options, file=config.path)
 
