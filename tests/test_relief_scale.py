@@ -77,6 +77,18 @@ def test_size_larger_than_the_machine_is_refused_with_the_excess():
         scale.fit((101, 101), parse({"width_mm": 640}), big)
 
 
+def test_a_size_that_misses_only_turned_says_by_how_much_turned():
+    """A portrait a hair too big for the bed turned is told that hair, not how far it is over
+    upright (it said 40.23 mm over for a part 0.23 mm too tall turned)."""
+    prusa = profiles.load("prusa-mk4")                        # 234 x 194 less the margins
+    # 1014 x 571 pitches: 131.9 mm wide is 234.23 mm tall, 0.23 mm over the bed's x turned
+    with pytest.raises(StiacciatoError, match=r"height 234.23 mm is 0.23 mm over the prusa-mk4 "
+                                              r"work area less the 8 mm margins \(its x 234 mm\) "
+                                              r"turned 90 degrees, and it does not fit upright "
+                                              r"either; give a smaller width_mm"):
+        scale.fit((1015, 572), parse({"width_mm": 131.9}), prusa, file="job.toml")
+
+
 def test_depth_beyond_the_stock_is_refused():
     router = profiles.load("grbl-router")                    # 20 mm stock
     with pytest.raises(StiacciatoError, match="over the grbl-router stock thickness"):

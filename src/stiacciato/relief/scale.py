@@ -101,12 +101,22 @@ def fit(shape: tuple[int, int], settings: ReliefSettings, profile: Profile,
                 f"encompass) ({profile.max_span_mm:g} mm); give a smaller {asked}", sized, file)
     turn = fits(width, height, (work_x, work_y))
     if turn is None:
-        for what, value, bound in (("width", width, work_x), ("height", height, work_y)):
-            if value > bound * (1 + 1e-9):
-                raise src.refusal(
-                    f"the relief's {what} {_mm(value)} mm is {_mm(value - bound)} mm "
-                    f"over the {name} {area} ({bound:g} mm), and it does not fit turned "
-                    f"90 degrees either; give a smaller {asked}", sized, file)
+        # say by how much for the way round that misses by less: a portrait 0.2 mm too tall
+        # for the bed turned is not to be told it is 40 mm over upright
+        upright_over = max(width / work_x, height / work_y)
+        turned_over = max(width / work_y, height / work_x)
+        if turned_over < upright_over:
+            sides = (("height", height, work_x, "x"), ("width", width, work_y, "y"))
+            how, other = " turned 90 degrees", "upright"
+        else:
+            sides = (("width", width, work_x, "x"), ("height", height, work_y, "y"))
+            how, other = "", "turned 90 degrees"
+        what, value, bound, axis = max(sides, key=lambda s: s[1] / s[2])
+        where = f"its {axis} " if how else ""
+        raise src.refusal(
+            f"the relief's {what} {_mm(value)} mm is {_mm(value - bound)} mm over the "
+            f"{name} {area} ({where}{bound:g} mm){how}, and it does not fit {other} either; "
+            f"give a smaller {asked}", sized, file)
 
     depth, base = settings.depth_mm, settings.base_mm
     tmin = profile.tactile_min_mm
