@@ -137,6 +137,28 @@ def test_douglas_peucker_keeps_every_sample_within_tolerance():
     assert keep[3].sum() == 2 and keep[4].sum() <= 4
 
 
+def test_douglas_peucker_keeps_a_gentle_curve_within_tolerance():
+    """A smooth bend (the gradient operator's surfaces) turns by under 1e-5 mm a sample, so
+    every sample looked collinear to the shortcut that skips straight runs, and one chord
+    spanned the whole bend: 0.1 mm below the surface, a simulated gouge twice the tolerance."""
+    x = np.arange(2000, dtype=np.float64)
+    z = (-9.0 + 3.0 * (x / 2000) ** 2)[None].astype(np.float32)   # 1.5e-6 mm bend a sample
+    keep = gcode.simplify(z, 0.025)
+    cols = np.flatnonzero(keep[0])
+    chord = np.interp(x, cols, z[0, cols].astype(np.float64))
+    assert np.abs(chord - z[0]).max() <= 0.025 + 1e-6
+    # the same through the flat sequence of several lines, a vertical move among them
+    flat_x = np.concatenate([x, x]).astype(np.float32)
+    flat_z = np.concatenate([z[0], z[0][::-1]])
+    force = np.zeros(flat_x.size, bool)
+    force[[0, 1999, 2000, 3999]] = True
+    kept = np.flatnonzero(gcode.simplify_flat(flat_x, flat_z, force, 0.025))
+    for lo, hi in ((0, 2000), (2000, 4000)):
+        k = kept[(kept >= lo) & (kept < hi)]
+        line = np.interp(np.arange(lo, hi), k, flat_z[k].astype(np.float64))
+        assert np.abs(line - flat_z[lo:hi]).max() <= 0.025 + 1e-6
+
+
 def example_relief(name: str, tmp_path: Path):
     """The example job's relief: from the relief stage, or (until it exists) its heightmap."""
     job = REPO / "jobs" / name

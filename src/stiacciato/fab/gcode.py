@@ -72,7 +72,9 @@ def simplify_flat(x: np.ndarray, z: np.ndarray, keep: np.ndarray, tol: float) ->
     if sub.size < m:
         kept = simplify_flat(x[sub], z[sub], out[sub], tol) if sub.size > 2 else out[sub]
         out[sub[kept]] = True
-        return out
+        # "collinear" allows 1e-5 mm a sample, which adds up along a gentle bend (a gradient
+        # relief turns by 1e-6 a sample: one chord over 450 samples sat 0.1 mm below it), so
+        # the chords are checked against every sample below, splitting where one strays
     # work only on the stretches between kept samples that are still out of tolerance
     lo = np.flatnonzero(out)
     seg_lo, seg_hi = lo[:-1], lo[1:]
