@@ -253,6 +253,28 @@ def test_refuses_a_stepover_of_zero(stepover):
         toolpath.plan(dome_and_box(), cnc(), toolpath.Settings(stepover_mm=stepover))
 
 
+def test_a_relief_deeper_than_the_ball_reaches_names_the_depth_to_change(tmp_path: Path):
+    """The stock takes base + depth = 19 mm, so the relief stage lets it through and only the
+    toolpath finds the 12 mm flutes short; the refusal named neither job.toml nor the option,
+    so the user was not told what to change."""
+    from conftest import poly, write_job
+
+    toml = ('image = "painting.png"\nprofile = "grbl-router"\n[segmentation]\n'
+            'labelme = "regions.json"\n[perspective]\nvanishing_point = [150, 60]\n'
+            '[regions.floor]\nmain = true\n[relief]\nwidth_mm = 60\ndepth_mm = 16\n'
+            'base_mm = 3\n')
+    job = write_job(tmp_path / "job", toml, [poly("floor", [[0, 0], [299, 199]], "rectangle")],
+                    size=(300, 200))
+    with pytest.raises(StiacciatoError, match=r"job.toml: \[relief\] the relief needs a cut "
+                       r"16.00 mm deep, beyond the reach of tool 'T2 3 mm ball nose' \(12 mm "
+                       r"flutes\); give a smaller depth_mm \(16 mm now\)"):
+        pipeline.build(job, until="gcode")
+    assert not (job / "out").exists()
+    with pytest.raises(StiacciatoError, match=r"^the relief needs a cut 17.00 mm deep.*; give a "
+                                              r"smaller --depth-mm \(17 mm now\)"):
+        pipeline.build(job, until="gcode", options={"depth_mm": 17.0, "base_mm": 2.0})
+
+
 def test_refuses_a_relief_deeper_than_the_tools_reach():
     with pytest.raises(StiacciatoError, match="beyond the reach of tool"):
         toolpath.plan(dome_and_box(), cnc(tool("ball", 3.0, flute_length_mm=4.0)))

@@ -34,6 +34,11 @@ from .tools import compensate, profile_mm, tip_at, tip_between
 DIRECTIONS = ("x", "y", "both")
 
 
+class ReachError(StiacciatoError):
+    """The relief is deeper than a tool's flutes reach: the gcode stage names the depth's
+    source (job.toml's depth_mm or --depth-mm), which is what to change."""
+
+
 @dataclass(frozen=True)
 class Settings:
     direction: str = "x"           # finishing scan lines along x, y or both
@@ -122,8 +127,8 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
     tip_f = compensate(work, finish, mm)
     deepest = -float(tip_f.min())
     if deepest > finish.flute_length_mm + 1e-6:
-        raise StiacciatoError(f"the relief needs a cut {deepest:.2f} mm deep, beyond the reach "
-                              f"of tool '{finish.name}' ({finish.flute_length_mm:g} mm flutes)")
+        raise ReachError(f"the relief needs a cut {deepest:.2f} mm deep, beyond the reach "
+                         f"of tool '{finish.name}' ({finish.flute_length_mm:g} mm flutes)")
 
     _check_engagement(deepest, rough, finish, settings)
     if rough is not None and rough.shape != "flat":
@@ -133,7 +138,7 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
         tip_r = compensate(work, rough, mm) + np.float32(settings.allowance_mm)
         r_deep = -float(tip_r.min())
         if r_deep > rough.flute_length_mm + 1e-6:
-            raise StiacciatoError(f"the relief needs roughing {r_deep:.2f} mm deep, beyond the "
+            raise ReachError(f"the relief needs roughing {r_deep:.2f} mm deep, beyond the "
                                   f"reach of tool '{rough.name}' ({rough.flute_length_mm:g} mm)")
     # no pass of the finishing tool may take more than its step-down (rest machining below);
     # none can where the whole depth is less
