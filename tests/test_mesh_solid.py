@@ -88,6 +88,21 @@ def test_3mf_is_in_millimetres_and_holds_the_same_mesh(tmp_path: Path):
     assert_watertight(v, f)
 
 
+def test_3mf_is_the_same_bytes_whenever_it_is_written(tmp_path: Path, monkeypatch):
+    """The same mesh gives the same 3MF: its zip entries carried the writing time, so two
+    builds of one job differed in relief.3mf alone (and a checksum could not tell a rebuild)."""
+    import time as time_mod
+
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=np.float64)
+    f = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    export.write_3mf(tmp_path / "a.3mf", v, f)
+    later = time_mod.time() + 3 * 86400          # days later: another zip timestamp
+    monkeypatch.setattr(time_mod, "time", lambda: later)
+    monkeypatch.setattr(time_mod, "localtime", lambda t=None: time_mod.gmtime(later))
+    export.write_3mf(tmp_path / "b.3mf", v, f)
+    assert (tmp_path / "a.3mf").read_bytes() == (tmp_path / "b.3mf").read_bytes()
+
+
 def test_grid_surface_is_exact_and_delatin_is_smaller():
     rng = np.random.default_rng(0)
     z = np.cumsum(rng.standard_normal((60, 80)), axis=1)

@@ -49,6 +49,7 @@ def read_stl(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     return uniq.astype(np.float64), inv.reshape(-1, 3).astype(np.int64)
 
 
+_ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 _CONTENT_TYPES = """<?xml version="1.0" encoding="UTF-8"?>
 <Types xmlns="http://schemas.openxmlformats.org/package/2006/content-types">
 <Default Extension="rels" ContentType="application/vnd.openxmlformats-package.relationships+xml"/>
@@ -81,6 +82,10 @@ def write_3mf(path: str | Path, verts: np.ndarray, faces: np.ndarray,
               '<build>\n<item objectid="1"/>\n</build>\n</model>\n')
     with atomic_path(path) as tmp:
         with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-            zf.writestr("[Content_Types].xml", _CONTENT_TYPES)
-            zf.writestr("_rels/.rels", _RELS)
-            zf.writestr("3D/3dmodel.model", buf.getvalue())
+            for name, text in (("[Content_Types].xml", _CONTENT_TYPES), ("_rels/.rels", _RELS),
+                               ("3D/3dmodel.model", buf.getvalue())):
+                # a fixed date (zip's earliest): the same mesh is the same file, byte for byte
+                entry = zipfile.ZipInfo(name, date_time=_ZIP_DATE)
+                entry.compress_type = zipfile.ZIP_DEFLATED
+                entry.external_attr = 0o644 << 16
+                zf.writestr(entry, text)
