@@ -131,6 +131,16 @@ def test_temperatures_are_parsed_and_shown(tmp_path):
     assert temps and temps[-1][1] == 200.0 and temps[-1][0] > 190.0
 
 
+def test_m109_r0_waits_only_until_the_hot_end_is_at_room_temperature(tmp_path):
+    """Cooling stops at the room's temperature, and a wait for 0 with it (Marlin gives up when
+    cooling stalls); the emulator waited for ever."""
+    emu = marlin(speed=50.0, heat_rate_c_s=4.0)
+    res, stop = run(emu, write(tmp_path, ["M109 S60", "M109 R0", "G1 X1"], "p.gcode"),
+                    "marlin")
+    assert stop is None and res.completed, stop
+    assert emu.temp["T"] <= 26.0
+
+
 @pytest.mark.parametrize("wait, waited", [("M109 S180", False), ("M109 R180", True)])
 def test_m109_s_waits_only_while_heating_and_r_while_cooling_too(tmp_path, wait, waited):
     """Marlin's M109 S is "wait for heating": a hot end above it goes on at once; R waits for

@@ -22,6 +22,7 @@ from .base import Emulator, Faults
 
 GREETING = ("start", "echo:Marlin 2.1.2.1 (emulated)", "echo:Last Updated: 2023-07-16",
             "echo:Free Memory: 5632  PlannerBufferBytes: 1568")
+ROOM_C = 25.0            # where a heater left off cools to
 MAX_CMD_SIZE = 96        # Marlin's command buffer: a line keeps its first MAX_CMD_SIZE - 1 chars
 _M0_M1 = ("M0", "M1", "M00", "M01")
 _LINE = re.compile(r"^N(\d+)\s*(.*?)\s*(?:\*(\d+))?$")
@@ -58,7 +59,7 @@ class MarlinEmulator(Emulator):
         self.acks = 0
         self.max_queue = 0
         self.killed = False
-        self.temp = {"T": 25.0, "B": 25.0}
+        self.temp = {"T": ROOM_C, "B": ROOM_C}
         self.target = {"T": 0.0, "B": 0.0}
         self._buf = bytearray()
         self._reset_state()
@@ -160,7 +161,8 @@ class MarlinEmulator(Emulator):
             if now >= self.next_temp_report:
                 self.next_temp_report = now + 1.0 / self.speed
                 self.emit(" " + self._temps() + " W:?")
-            if abs(self.temp[h] - self.target[h]) <= 1.0:
+            # cooling stops at the room's temperature, and Marlin's wait with it (M109 R0)
+            if abs(self.temp[h] - max(self.target[h], ROOM_C)) <= 1.0:
                 self.wait_heater = None
                 self._finish(now)
             return min(self.next_temp_report, now + 0.01)
@@ -278,7 +280,7 @@ class MarlinEmulator(Emulator):
         dt = now - self._heat_clock
         self._heat_clock = now
         for h in ("T", "B"):
-            goal = self.target[h] if self.target[h] > 0 else 25.0
+            goal = max(self.target[h], ROOM_C)
             step = self.heat_rate * dt
             cur = self.temp[h]
             self.temp[h] = min(goal, cur + step) if goal > cur else max(goal, cur - step)
