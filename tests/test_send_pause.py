@@ -362,6 +362,25 @@ def test_marlin_without_m0_still_stops_for_the_operator_after_the_moves(tmp_path
     assert [r.get("line") for r in st.records if r["kind"] == "pause"] == [m0]
 
 
+def test_marlin_without_m0_says_so_before_the_operator_is_asked(tmp_path):
+    """The warning belongs at the pause (resume from here, not from the printer's knob), not in
+    the summary once the print is done: with on_warning it comes as it arises, and the result
+    keeps it only without one."""
+    lines = ["G28", "G1 X1 F600", "M0 Swap", "G1 X5 Y5"]
+    path = write(tmp_path, lines, "p.gcode")
+    events: list[str] = []
+
+    def on_pause(p: Pause) -> bool:
+        events.append(f"asked at {p.line}")
+        return True
+    res, stop = run(marlin(speed=2000.0, resume_continue=False), path, "marlin",
+                    on_pause=on_pause, on_warning=lambda w: events.append(w))
+    assert stop is None, stop
+    assert len(events) == 2 and events[1] == "asked at 3", events
+    assert "Unknown command" in events[0] and "resume from here" in events[0]
+    assert res.completed and res.warnings == []
+
+
 def test_marlin_without_m0_declining_stops_before_the_next_line(tmp_path):
     lines = ["G28", "G1 X1 F600", "M0 Swap", "G1 X5 Y5"]
     path = write(tmp_path, lines, "p.gcode")

@@ -146,6 +146,14 @@ class _Display:
         if self._bar is not None:
             self._bar.__exit__(None, None, None)
 
+    def warn(self, text: str) -> None:
+        """A warning as it arises: above the live bar, which stays whole below it."""
+        line = f"stiacciato: warning: {text}"
+        if self._bar is not None:
+            self._bar.console.print(line, markup=False, highlight=False, soft_wrap=True)
+        else:
+            click.echo(line, err=True)
+
     @contextmanager
     def suspended(self) -> Iterator[None]:
         """The bar off while the operator is asked something, back on after."""
@@ -271,7 +279,7 @@ def command(file: Path, port: str, protocol: str | None, baud: int | None, profi
                             safe_z_mm=safe_z, cancel=cancel, on_progress=display,
                             on_pause=on_pause, mode="wait" if send_and_wait else "count",
                             rehomed=rehomed, controls=keys,
-                            on_warning=lambda w: click.echo(f"stiacciato: warning: {w}", err=True))
+                            on_warning=display.warn)
         except SendStopped as stop:
             if not stop.cancelled:
                 raise

@@ -109,6 +109,7 @@ class Streamer:
         self.on_pause = on_pause
         self.messages: list[str] = []
         self.warnings: list[str] = []
+        self.on_warning: Callable[[str], None] | None = None   # each warning as it arises
         # Counts of the file's own lines: keep-alive polls, resent copies, resume moves and
         # resume commands are not lines of the file and would inflate what the summary says.
         self.sent = 0                         # file lines written this run
@@ -129,6 +130,15 @@ class Streamer:
             elapsed_s=0.0 if self._t0 is None else time.monotonic() - self._t0,
             bytes_sent=self.bytes_sent, journal=self.journal.path if self.journal else None,
             warnings=self.warnings, messages=self.messages, stop_reason=reason)
+
+    def warn(self, text: str) -> None:
+        """A warning for the operator: to `on_warning` at once where one is given (the
+        printer's "no M0" matters at the pause, not in the summary hours later), else kept
+        for the result."""
+        if self.on_warning is not None:
+            self.on_warning(text)
+        else:
+            self.warnings.append(text)
 
     def _emit(self, force: bool = False) -> None:
         """Report progress (the subclass knows its fields)."""

@@ -322,7 +322,7 @@ class GrblStreamer(Streamer):
         banner, self.restarted = await_banner(self._wait_for, self._write, self.boot_wait,
                                              self.link.name)
         if not banner.startswith("Grbl 1.1") and not banner.startswith("GrblHAL"):
-            self.warnings.append(f"controller says '{banner}'; this sender speaks GRBL 1.1")
+            self.warn(f"controller says '{banner}'; this sender speaks GRBL 1.1")
         self.link.drain()
         self._write(b"?")
         self._wait_for(lambda m: m.startswith("<"), 1.0)
@@ -340,7 +340,7 @@ class GrblStreamer(Streamer):
                 blocks, rx = int(opt.group(1)), int(opt.group(2))
                 self.planner_blocks = blocks
                 if rx < self.rx_buffer:
-                    self.warnings.append(f"the controller's receive buffer is {rx} bytes, "
+                    self.warn(f"the controller's receive buffer is {rx} bytes, "
                                          f"not {self.rx_buffer}: using {rx}")
                     self.rx_buffer = rx
         self._started = True
@@ -496,7 +496,7 @@ class GrblStreamer(Streamer):
             last_rx_t = now
             if msg == "ok" or msg.startswith("error:"):
                 if not pending:
-                    self.warnings.append(f"'{msg}' with no line outstanding (ignored)")
+                    self.warn(f"'{msg}' with no line outstanding (ignored)")
                     continue
                 idx, nbytes = pending.popleft()
                 inflight -= nbytes

@@ -256,7 +256,7 @@ class MarlinStreamer(Streamer):
                         # without the temperatures on its ok). Had the probe itself been lost,
                         # the next line draws a Resend for it.
                         probe = inflight.popleft()
-                        self.warnings.append(f"an 'ok' was lost on the wire (no answer to "
+                        self.warn(f"an 'ok' was lost on the wire (no answer to "
                                              f"N{probe.n} M105 for {self.timeout:g} s); "
                                              "going on")
                         deadline = now + self.timeout
@@ -264,7 +264,7 @@ class MarlinStreamer(Streamer):
                     # A line may have been lost on the wire: a numbered M105 makes the firmware
                     # either answer (it was just slow) or ask for the line it missed.
                     ka = self._number(_PROBE)
-                    self.warnings.append(f"no answer for {self.timeout:g} s; sent N{ka.n} M105")
+                    self.warn(f"no answer for {self.timeout:g} s; sent N{ka.n} M105")
                     self._send(ka)
                     inflight.append(ka)
                     deadline = now + self.timeout
@@ -279,7 +279,7 @@ class MarlinStreamer(Streamer):
                     continue
                 if n not in self.history:
                     if n >= self.next_n:
-                        self.warnings.append(f"printer asked for line N{n} not yet sent (ignored)")
+                        self.warn(f"printer asked for line N{n} not yet sent (ignored)")
                         continue
                     raise _Stop(f"the printer asked to resend N{n}, older than the "
                                 f"{HISTORY}-line history", self._acked_line)
@@ -310,7 +310,7 @@ class MarlinStreamer(Streamer):
                     resend_at = None
                     continue
                 if not inflight:
-                    self.warnings.append("an 'ok' with no line outstanding (ignored)")
+                    self.warn("an 'ok' with no line outstanding (ignored)")
                     continue
                 covered = 1
                 if temps and not _is_m105(inflight[0]):
@@ -321,7 +321,7 @@ class MarlinStreamer(Streamer):
                     # drawing another probe and no file line going out again.
                     covered = next((i + 1 for i, s in enumerate(inflight) if _is_m105(s)), 1)
                     if covered > 1:
-                        self.warnings.append(f"{covered - 1} 'ok'(s) lost on the wire before "
+                        self.warn(f"{covered - 1} 'ok'(s) lost on the wire before "
                                              f"N{inflight[covered - 1].n} M105; going on")
                 for _ in range(covered):
                     s = inflight.popleft()
@@ -397,7 +397,7 @@ class MarlinStreamer(Streamer):
                 raise _Stop(f"the printer stopped: {msg}", self._acked_line, kind="error")
             if _UNKNOWN.match(msg) and inflight and inflight[0].line.number in self.program.pauses:
                 ignored_n = inflight[0].n
-                self.warnings.append(f"the printer answered line {inflight[0].line.number} "
+                self.warn(f"the printer answered line {inflight[0].line.number} "
                                      f"with '{msg}' (a Marlin without a display or "
                                      "EMERGENCY_PARSER has no M0/M1): the sender pauses there "
                                      "itself, once an M400 has let the moves before it run; "

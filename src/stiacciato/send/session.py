@@ -53,9 +53,10 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
     that stopped on an alarm that loses the position (hard limit, reset in motion) resumes
     only with `rehomed`: the operator says the machine was homed or the tool zeroed again.
     `controls` is polled as a GRBL job runs for override bytes to send (feed, rapids, spindle);
-    Marlin has no realtime overrides, so it is not asked. `on_warning(text)` gets the
-    warnings known before the first line goes out (a printer resume's "watch the first
-    minutes") as the stream starts, not in the result hours later; without it they are there.
+    Marlin has no realtime overrides, so it is not asked. `on_warning(text)` gets each
+    warning as it arises (those known before the first line goes out, such as a printer
+    resume's "watch the first minutes", as the stream starts; a printer with no M0 at its
+    pause), not in the result hours later; without it they are in the result.
     """
     prof = _profiles.load(profile) if profile else None
     ser = prof.serial if prof is not None else None
@@ -172,6 +173,7 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
                                       on_progress=on_progress, on_pause=on_pause, **opts)
             if check:
                 warnings.append("Marlin has no check mode; --check was ignored")
+        streamer.on_warning = on_warning
         streamer.handshake()
         if resume and floor > 0 and getattr(streamer, "rebooted", False):
             # for good: a second try would open the port without the reset and go on from a
@@ -196,11 +198,8 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
             jr.start(file=str(program.path), sha256=program.sha256, protocol=protocol,
                      lines=len(program.lines), port=port, resume_from=floor or None)
             streamer.journal = jr
-        if on_warning is not None:
-            for w in warnings:
-                on_warning(w)
-        else:
-            streamer.warnings.extend(warnings)
+        for w in warnings:
+            streamer.warn(w)
         result = streamer.run(items, floor=floor)
         result.checked = checked
         result.resumed_from = floor if resume else None
