@@ -22,3 +22,14 @@ GRBL_G = frozenset({"0", "1", "2", "3", "4", "10", "17", "18", "19", "20", "21",
                     "93", "94"})
 GRBL_M = frozenset({"0", "1", "2", "3", "4", "5", "7", "8", "9", "30"})
 GRBL_LETTERS = frozenset("FGIJKLMNPRSTXYZ")
+
+# Blocks that write GRBL's EEPROM (coordinate data, settings_write_coord_data): G10 L2/L20, G28.1
+# and G30.1. The AVR turns interrupts off for the write and every byte arriving meanwhile is
+# lost; GRBL's config.h asks senders to wait for their `ok` before sending more
+# (FORCE_BUFFER_SYNC_DURING_EEPROM_WRITE syncs only the planner).
+_EEPROM_WRITE = re.compile(r"G0*(?:10(?![0-9])|28\.10*|30\.10*)(?![0-9.])", re.I)
+
+
+def writes_grbl_eeprom(text: str) -> bool:
+    """Does this (stripped) line write GRBL's EEPROM: G10 L2/L20, G28.1 or G30.1?"""
+    return _EEPROM_WRITE.search(text) is not None

@@ -166,7 +166,7 @@ def build(job: Job, vp: Point) -> Heightmap:
               "background_pixels": background,
               "image_size": [int(job.labels.shape[1]), int(job.labels.shape[0])],
               "warnings": _flattened(planes_, clipped, job)
-              + _far_contacts(job, *job.labels.shape[::-1])}
+              + _far_contacts(job)}
     return Heightmap(g=g, labels=job.labels, planes=planes_, vanishing_point=vp, report=report)
 
 
@@ -190,11 +190,12 @@ def _flattened(planes_: tuple[Plane, ...], clipped: np.ndarray, job: Job) -> lis
     return out
 
 
-def _far_contacts(job: Job, width: int, height: int) -> list[str]:
+def _far_contacts(job: Job) -> list[str]:
     """Contacts farther outside the picture than its own size: legal (the spec bounds no
     contact, and the master's function is evaluated anywhere), but there a contact is almost
     always a mistyped coordinate (6000 for 600), setting the region's grey from a point nowhere
     near it. A little outside is common: the frame cuts a figure's feet."""
+    height, width = job.labels.shape
     out = []
     for spec in job.regions:
         if spec.contact is None:

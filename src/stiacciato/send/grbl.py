@@ -27,6 +27,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from ..errors import StiacciatoError
+from ..gcode_words import writes_grbl_eeprom
 from .common import (Cancel, Controls, Eta, PauseFn, Progress, ProgressFn, SendResult, SendStopped,
                      Streamer, Throttle)
 from .gcode import Line, ModalState, Program, words
@@ -103,15 +104,6 @@ SYNC_POLL_S = 0.2         # status polls while waiting on the machine with polli
 # that stays full, then refills in milliseconds.
 SYNC_S = 1.0
 POS_TOL_MM = 0.02         # reported vs programmed position: about a step, far less than a stop
-# Blocks that write GRBL's EEPROM (coordinate data): the AVR turns interrupts off for the write
-# and every byte arriving meanwhile is lost; GRBL's config.h asks senders to wait for their `ok`
-# before sending more (FORCE_BUFFER_SYNC_DURING_EEPROM_WRITE syncs only the planner).
-_EEPROM_WRITE = re.compile(r"G0*(?:10(?![0-9])|28\.10*|30\.10*)(?![0-9.])", re.I)
-
-
-def writes_eeprom(text: str) -> bool:
-    """Does this (stripped) line write GRBL's EEPROM: G10 L2/L20, G28.1 or G30.1?"""
-    return _EEPROM_WRITE.search(text) is not None
 
 
 def error_text(code: int) -> str:
@@ -341,7 +333,7 @@ class GrblStreamer(Streamer):
                 self.planner_blocks = blocks
                 if rx < self.rx_buffer:
                     self.warn(f"the controller's receive buffer is {rx} bytes, "
-                                         f"not {self.rx_buffer}: using {rx}")
+                              f"not {self.rx_buffer}: using {rx}")
                     self.rx_buffer = rx
         self._started = True
 
@@ -461,7 +453,7 @@ class GrblStreamer(Streamer):
                 if items[i].number:
                     self.sent += 1
                 i += 1
-                if writes_eeprom(text):
+                if writes_grbl_eeprom(text):
                     sync_wait = True             # bytes arriving during its write are lost
                     break
                 if self.mode == "wait":
@@ -501,7 +493,7 @@ class GrblStreamer(Streamer):
                 idx, nbytes = pending.popleft()
                 inflight -= nbytes
                 ln = items[idx]
-                if items[idx].text.startswith("$") or writes_eeprom(items[idx].text):
+                if items[idx].text.startswith("$") or writes_grbl_eeprom(items[idx].text):
                     sync_wait = False
                 if msg.startswith("error:"):
                     code = code_of(msg)

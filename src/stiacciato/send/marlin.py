@@ -257,8 +257,8 @@ class MarlinStreamer(Streamer):
                         # the next line draws a Resend for it.
                         probe = inflight.popleft()
                         self.warn(f"an 'ok' was lost on the wire (no answer to "
-                                             f"N{probe.n} M105 for {self.timeout:g} s); "
-                                             "going on")
+                                  f"N{probe.n} M105 for {self.timeout:g} s); "
+                                  "going on")
                         deadline = now + self.timeout
                         continue
                     # A line may have been lost on the wire: a numbered M105 makes the firmware
@@ -322,7 +322,7 @@ class MarlinStreamer(Streamer):
                     covered = next((i + 1 for i, s in enumerate(inflight) if _is_m105(s)), 1)
                     if covered > 1:
                         self.warn(f"{covered - 1} 'ok'(s) lost on the wire before "
-                                             f"N{inflight[covered - 1].n} M105; going on")
+                                  f"N{inflight[covered - 1].n} M105; going on")
                 for _ in range(covered):
                     s = inflight.popleft()
                     same_req = 0 if (last_req is not None and s.n >= last_req) else same_req
@@ -398,10 +398,10 @@ class MarlinStreamer(Streamer):
             if _UNKNOWN.match(msg) and inflight and inflight[0].line.number in self.program.pauses:
                 ignored_n = inflight[0].n
                 self.warn(f"the printer answered line {inflight[0].line.number} "
-                                     f"with '{msg}' (a Marlin without a display or "
-                                     "EMERGENCY_PARSER has no M0/M1): the sender pauses there "
-                                     "itself, once an M400 has let the moves before it run; "
-                                     "resume from here, not from the printer")
+                          f"with '{msg}' (a Marlin without a display or "
+                          "EMERGENCY_PARSER has no M0/M1): the sender pauses there "
+                          "itself, once an M400 has let the moves before it run; "
+                          "resume from here, not from the printer")
             self.messages.append(msg)
 
     def _safe_complete(self, acked_motion: deque[int], s: _Sent) -> int:

@@ -35,7 +35,7 @@ import time
 from collections import deque
 from dataclasses import dataclass, replace
 
-from ...gcode_words import GRBL_G, GRBL_LETTERS, GRBL_M
+from ...gcode_words import GRBL_G, GRBL_LETTERS, GRBL_M, writes_grbl_eeprom
 from .base import Emulator, Faults
 
 VERSION = "1.1h"
@@ -50,9 +50,8 @@ _GROUP = {**{g: "motion" for g in (0, 1, 2, 3, 38.2, 38.3, 38.4, 38.5, 80)},
           **{g: "feedmode" for g in (93, 94)},
           **{g: "nonmodal" for g in (4, 10, 28, 28.1, 30, 30.1, 53, 92, 92.1)}}
 _NUM = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)")
-# Blocks that write EEPROM (coordinate data: settings_write_coord_data), and how long the AVR
-# keeps interrupts off for it: N_AXIS floats and a checksum byte, ~3.4 ms a byte.
-_EEPROM_WRITE = re.compile(r"G(?:10(?![0-9])|28\.1|30\.1)(?![0-9])")
+# How long the AVR keeps interrupts off for an EEPROM-writing block (writes_grbl_eeprom): the
+# coordinate data, N_AXIS floats and a checksum byte, at ~3.4 ms a byte.
 EEPROM_WRITE_S = (3 * 4 + 1) * 0.0034
 
 
@@ -383,7 +382,7 @@ class GrblEmulator(Emulator):
         if self.state in ("Alarm", "Jog"):
             self._ack(text, 9)       # G-code is locked out during an alarm or a jog
             return True
-        writes = not self.check and _EEPROM_WRITE.search(text) is not None
+        writes = not self.check and writes_grbl_eeprom(text)
         if writes and not self._synced():
             return False             # FORCE_BUFFER_SYNC_DURING_EEPROM_WRITE: planner empty first
         err, block = self._parse(text)
