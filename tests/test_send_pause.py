@@ -4,6 +4,7 @@ operator's answer sends the cycle start — checked byte by byte against the emu
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import pytest
 
@@ -124,19 +125,26 @@ def test_grbl_check_pass_does_not_pause_the_real_run_does(tmp_path):
     assert len(op.pauses) == 1 and bytes(emu.received).count(b"~") == 1
 
 
-def test_marlin_pauses_at_m0_until_the_callback_returns_then_sends_m108(tmp_path):
-    body = printer_lines(120)
-    lines = body[:60] + ["M400", "; MSG,Swap to the red filament", "M0 Swap", "G1 X5 Y5"] \
-        + body[60:]
+def _swap_filament(tmp_path, lines: list[str], **emulator: Any):
+    """Print `lines`, whose "M0 Swap" asks for the red filament, with an operator who answers
+    after looking at the printer: (emulator, the M0's line, what the operator saw, result)."""
     path = write(tmp_path, lines, "p.gcode")
     m0 = lines.index("M0 Swap") + 1
-    emu = marlin(speed=2000.0, keepalive_s=100.0)        # a keep-alive every 50 ms at this speed
+    emu = marlin(speed=2000.0, **emulator)
     op = _Operator(emu)
     res, stop = run(emu, path, "marlin", on_pause=op)
     assert stop is None, stop
     assert op.pauses == [Pause(line=m0, message="Swap to the red filament", command="M0 Swap",
                                protocol="marlin")]
-    seen = op.seen[0]
+    return emu, m0, op.seen[0], res
+
+
+def test_marlin_pauses_at_m0_until_the_callback_returns_then_sends_m108(tmp_path):
+    body = printer_lines(120)
+    lines = body[:60] + ["M400", "; MSG,Swap to the red filament", "M0 Swap", "G1 X5 Y5"] \
+        + body[60:]
+    # a keep-alive every 50 ms at this speed
+    emu, m0, seen, res = _swap_filament(tmp_path, lines, keepalive_s=100.0)
     cmds = [c for c in seen["executed"] if not c.startswith("M110")]
     assert cmds == expected(lines[: m0 - 1], "marlin")         # the M0 itself still waiting
     assert seen["executed_after"] == seen["executed"]
@@ -341,15 +349,7 @@ def test_marlin_without_m0_still_stops_for_the_operator_after_the_moves(tmp_path
     # and prints on: the filament swap the file stops for used to pass unasked.
     body = printer_lines(120)
     lines = body[:60] + ["; MSG,Swap to the red filament", "M0 Swap", "G1 X5 Y5"] + body[60:]
-    path = write(tmp_path, lines, "p.gcode")
-    m0 = lines.index("M0 Swap") + 1
-    emu = marlin(speed=2000.0, resume_continue=False)
-    op = _Operator(emu)
-    res, stop = run(emu, path, "marlin", on_pause=op)
-    assert stop is None, stop
-    assert op.pauses == [Pause(line=m0, message="Swap to the red filament", command="M0 Swap",
-                               protocol="marlin")]
-    seen = op.seen[0]
+    emu, m0, seen, res = _swap_filament(tmp_path, lines, resume_continue=False)
     cmds = [c for c in seen["executed"] if not c.startswith("M110")]
     # asked once every move before it had run (an M400 waited for them), nothing after it sent
     assert cmds == expected(lines[:m0], "marlin") + ["M400"]
