@@ -146,8 +146,11 @@ def test_a_broken_mesh_is_caught_and_repaired_or_refused():
     v, t = surface.delatin(z, 0.05)
     verts, faces, _ = solid.close(solid.to_mm(v, z.shape[0], 0.5), t)
     holed = faces[1:]                                         # one triangle missing
-    res = check.check(verts, holed)
+    assert check.check(verts, faces)["manifold3d"]["status"] == "NoError"
+    res = check.check(verts, holed)                          # manifold3d 4 raises on it
     assert not res["ok"] and res["edge_count"]["edges_not_in_two_faces"] == 3
+    assert res["manifold3d"] == {"status": "NotManifold", "genus": None, "volume_mm3": 0.0,
+                                 "ok": False}
     try:
         rv, rf, rep = check.validate(verts, holed)
     except StiacciatoError as err:                           # loud, with the figures

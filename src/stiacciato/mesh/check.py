@@ -40,12 +40,17 @@ def manifold_check(verts: np.ndarray, faces: np.ndarray) -> dict[str, Any]:
     mesh = manifold3d.Mesh64(
         vert_properties=np.ascontiguousarray(verts, dtype=np.float64),
         tri_verts=np.ascontiguousarray(faces, dtype=np.uint64))
-    m = manifold3d.Manifold(mesh)
-    status = m.status()
+    try:
+        m = manifold3d.Manifold(mesh)
+        status = m.status()
+    except getattr(manifold3d, "ManifoldError", ()) as err:
+        # manifold3d 4 raises on a mesh that is not a manifold; older releases set the status
+        status = err.code
     ok_status = status == manifold3d.Error.NoError
     genus = int(m.genus()) if ok_status else None
     volume = float(m.volume()) if ok_status else 0.0
-    return {"status": str(status).split(".")[-1], "genus": genus,
+    # the enum's name: str() of it is "Error.NoError" in older manifold3d, "No error" in 4
+    return {"status": status.name, "genus": genus,
             "volume_mm3": round(volume, 3),
             "ok": bool(ok_status and genus == 0 and volume > 0)}
 
