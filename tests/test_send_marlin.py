@@ -411,3 +411,32 @@ def test_a_print_stopped_in_its_header_is_sent_again_from_the_start(tmp_path):
     assert _file_cmds(emu) == expected(lines, "marlin")   # every line, from the first
     assert res.resumed_from == 0 and res.lines_sent == len(lines)
     assert any(f"nothing had been printed by line {complete}" in w for w in res.warnings)
+
+
+def test_stop_print_on_the_printer_s_display_stops_the_stream(tmp_path):
+    # Marlin's MarlinUI::abort_print, for a print streamed from a host, only prints
+    # `//action:cancel`: the firmware runs whatever comes next. Here it comes ahead of N100's ok;
+    # after N100 the printer must receive the unnumbered stop sequence and nothing else.
+    lines = printer_lines(300)
+    path = write(tmp_path, lines, "p.gcode")
+    emu = marlin(faults=Faults(lcd_cancel_after=101))      # ack 1 is our M110
+    res, stop = run(emu, path, "marlin")
+    assert stop is not None and not stop.cancelled and "//action:cancel" in str(stop)
+    n100 = marlin_frame(100, expected(lines, "marlin")[99])
+    rx = bytes(emu.received)
+    assert rx[rx.index(n100) + len(n100):] == b"M108\nM410\nM104 S0\nM140 S0\nM107\n"
+    assert emu.target == {"T": 0.0, "B": 0.0}
+    st = jr.read(path.with_name("p.gcode.journal"))
+    assert not st.finished and "//action:cancel" in (st.stop_reason or "")
+
+
+def test_pause_print_on_the_printer_s_display_holds_the_stream_until_it_resumes(tmp_path):
+    # `//action:pause` (ahead of N100's ok): not a byte until `//action:resume`, then the rest
+    lines = printer_lines(300)
+    emu = marlin(faults=Faults(lcd_pause_after=101))
+    res, stop = run(emu, write(tmp_path, lines, "p.gcode"), "marlin")
+    assert stop is None, stop
+    assert emu.lcd_pause_rx == b""
+    assert _file_cmds(emu) == expected(lines, "marlin")
+    assert emu.executed_n[1:] == list(range(1, 301))
+    assert any("//action:pause" in w for w in res.warnings)

@@ -12,7 +12,9 @@ long timeout: a printer with keep-alives off says nothing while it waits. Nothin
 an M0/M1 until it is acknowledged, whatever the window: lines queued behind it would run as soon
 as any M108 ends the wait, the cancel sequence's included. A Marlin built without a display or
 EMERGENCY_PARSER has no M0/M1 (`echo:Unknown command: "M0"`, then `ok`): the streamer then
-pauses by itself, an M400 first so that the moves before it have run.
+pauses by itself, an M400 first so that the moves before it have run. The printer's display
+is obeyed as OctoPrint obeys it: `//action:cancel` stops the print, `//action:pause` holds the
+stream until `//action:resume`.
 """
 
 from __future__ import annotations
@@ -43,6 +45,11 @@ _FATAL = ("halted", "kill", "stopped", "mintemp", "maxtemp", "thermal", "heating
 # Failed, Homing Failed, Failed to enable Bed Leveling, G2/G3 bad parameters, ...) means the
 # printer is not doing what the file assumes: printing on would go on over an unprobed bed, or
 # without an arc, and report the job as sent.
+# Host actions (HOST_ACTION_COMMANDS): the printer's own display asks the host to act. Marlin's
+# MarlinUI::abort_print only prints `//action:cancel` for a print streamed from a host (and
+# pause_print only `//action:pause`, without PARK_HEAD_ON_PAUSE or an SD card): the firmware
+# runs on whatever it is sent, so a host that ignores them prints on after "Stop print".
+_ACTION = re.compile(r"^//\s*action:\s*(\w+)", re.IGNORECASE)
 _UNKNOWN = re.compile(r'^echo:\s*unknown command:\s*"?\s*M0*[01](?![0-9.])', re.IGNORECASE)
 _NOT_FATAL = ("last line", "checksum", "line number", "expected line", "format error",
               "unknown command", "volume.init", "openroot", "workdir", "open failed",
@@ -215,6 +222,7 @@ class MarlinStreamer(Streamer):
         held_n = -1                               # line number of the pause already handled
         ignored_n = -1                            # a pause the firmware called unknown
         host_pause: tuple[Line, int] | None = None   # its pause line and our M400's number
+        lcd_paused = False                        # the display asked to pause (//action:pause)
         deadline = time.monotonic() + self.timeout
         next_temp = time.monotonic() + self.temp_poll if self.temp_poll else float("inf")
         while True:
@@ -226,6 +234,7 @@ class MarlinStreamer(Streamer):
             # 1. send — never past a user-wait pause: what follows it would run on an M108,
             # and the cancel sequence's M108 is one too (declining would run those lines)
             while resend_at is None and len(inflight) < self.window and host_pause is None \
+                    and not lcd_paused \
                     and not any(s.line.number in self.program.pauses for s in inflight):
                 if not to_send:
                     if queue_ix >= len(items):
@@ -273,6 +282,23 @@ class MarlinStreamer(Streamer):
                     deadline = now + self.timeout
                 continue
             low = msg.lower()
+            action = _ACTION.match(msg)
+            if action:
+                what = action.group(1).lower()
+                self.messages.append(msg)
+                if what == "cancel":
+                    raise _Stop("the printer cancelled the print from its display "
+                                "(//action:cancel)", self._acked_line, kind="printer")
+                if what == "pause" and not lcd_paused:
+                    lcd_paused = True
+                    self.warn("the printer asked to pause from its display (//action:pause): "
+                              "nothing more is sent until it says resume")
+                    self.progress.message = "paused from the printer's display"
+                    self._emit(force=True)
+                elif what == "resume" and lcd_paused:
+                    lcd_paused = False
+                    self.progress.message = None
+                continue
             m = _RESEND.match(msg)
             if m:
                 n = int(m.group(1))
@@ -425,10 +451,11 @@ class MarlinStreamer(Streamer):
         Whatever stopped the job, the heaters go off: a sender that gives up (a noisy link, a
         silent or erring printer) and leaves, leaves a hot nozzle standing on the print, oozing
         and charring it, for as long as nobody comes (Marlin has no idle-heater timeout by
-        default). Only Ctrl-C also breaks a heating wait and quick-stops the moves."""
+        default). Only Ctrl-C and the printer's own cancel (`//action:cancel`) also break a
+        heating wait and quick-stop the moves."""
         notes = []
         try:
-            if stop.kind == "cancel":
+            if stop.kind in ("cancel", "printer"):
                 notes.append(self._cancel_sequence())
             else:
                 self._off(("M104 S0", "M140 S0", "M107"))

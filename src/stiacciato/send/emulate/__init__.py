@@ -37,6 +37,8 @@ OPTIONS: dict[str, tuple[tuple[str, ...], str]] = {
     "alarm_after": (("grbl",), "count"),
     "stale_status_ack": (("grbl",), "count"),
     "always_garble_n": (("marlin",), "count"),
+    "lcd_cancel_after": (("marlin",), "count"),
+    "lcd_pause_after": (("marlin",), "count"),
     "no_ok_after_resend": (("marlin",), "flag"),
     "resume_continue": (("marlin",), "flag"),   # 0: a Marlin without M0/M1 (no display, no
                                                 # EMERGENCY_PARSER)

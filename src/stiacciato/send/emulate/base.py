@@ -36,6 +36,11 @@ class Faults:
     # GRBL: the k-th `ok` comes right after a status report taken before that line was parsed
     # (a `?` answered just ahead of the line): a report that is stale on arrival
     stale_status_ack: int | None = None
+    # Marlin with HOST_ACTION_COMMANDS: the operator picks Stop print (`//action:cancel`) or Pause
+    # print (`//action:pause`, then `//action:resume` LCD_PAUSE_S later) on the display as that
+    # many lines are acknowledged; the firmware itself runs on whatever it is sent
+    lcd_cancel_after: int | None = None
+    lcd_pause_after: int | None = None
 
 
 class Emulator:

@@ -7,6 +7,8 @@ temperature lines while they wait (S while heating up to it, R cooling down too)
 paused for user` until an M108 arrives, or until their P/S time runs out. A build without a
 display or EMERGENCY_PARSER (`resume_continue=False`) has no M0/M1 at all: gcode.cpp compiles
 them only `#if HAS_RESUME_CONTINUE`, so they are `echo:Unknown command: "M0"` and an `ok`.
+With HOST_ACTION_COMMANDS the display's Stop print and Pause print of a host's print are only
+`//action:cancel` and `//action:pause` (later `//action:resume`): stopping is the host's job.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from .base import Emulator, Faults
 GREETING = ("start", "echo:Marlin 2.1.2.1 (emulated)", "echo:Last Updated: 2023-07-16",
             "echo:Free Memory: 5632  PlannerBufferBytes: 1568")
 ROOM_C = 25.0            # where a heater left off cools to
+LCD_PAUSE_S = 0.5        # how long the operator's Pause print on the display lasts (wall clock)
 MAX_CMD_SIZE = 96        # Marlin's command buffer: a line keeps its first MAX_CMD_SIZE - 1 chars
 _M0_M1 = ("M0", "M1", "M00", "M01")
 _LINE = re.compile(r"^N(\d+)\s*(.*?)\s*(?:\*(\d+))?$")
@@ -59,6 +62,9 @@ class MarlinEmulator(Emulator):
         self.acks = 0
         self.max_queue = 0
         self.killed = False
+        self.lcd_resume_at: float | None = None  # the display's paused print resumes then
+        self.lcd_pause_rx: bytes | None = None   # what the host sent while it was paused
+        self._lcd_pause_from = 0
         self.temp = {"T": ROOM_C, "B": ROOM_C}
         self.target = {"T": 0.0, "B": 0.0}
         self._buf = bytearray()
@@ -156,6 +162,10 @@ class MarlinEmulator(Emulator):
         self._heat(now)
         if self.killed:
             return None
+        if self.lcd_resume_at is not None and now >= self.lcd_resume_at:
+            self.lcd_resume_at = None
+            self.lcd_pause_rx = bytes(self.received[self._lcd_pause_from:])
+            self.emit("//action:resume")
         if self.wait_heater is not None:
             h = self.wait_heater
             if now >= self.next_temp_report:
@@ -254,6 +264,15 @@ class MarlinEmulator(Emulator):
         self.executed_n.append(cmd.n)
         head = cmd.text.split()[0].upper() if cmd.text.split() else ""
         self.acks += 1
+        f = self.faults
+        # the display's Stop/Pause print (MarlinUI::abort_print, pause_print): a host action,
+        # printed here just ahead of the ok so that the host has it before it could send more
+        if f.lcd_cancel_after is not None and self.acks == f.lcd_cancel_after:
+            self.emit("//action:cancel")
+        if f.lcd_pause_after is not None and self.acks == f.lcd_pause_after:
+            self.emit("//action:pause")
+            self.lcd_resume_at = now + LCD_PAUSE_S
+            self._lcd_pause_from = len(self.received)
         if head == "M105":
             self.emit("ok " + self._temps())
         elif head == "M114":
@@ -266,7 +285,6 @@ class MarlinEmulator(Emulator):
         else:
             self.emit(f'echo:Unknown command: "{cmd.text}"')
             self.emit("ok")
-        f = self.faults
         if f.stray_ok_after is not None and self.acks == f.stray_ok_after:
             self.emit("ok")
         if f.reset_after is not None and self.acks == f.reset_after:
