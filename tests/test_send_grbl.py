@@ -409,3 +409,24 @@ def test_nothing_is_sent_behind_a_block_that_writes_eeprom(tmp_path):
     assert emu.events.count("eeprom") == 4
     assert emu.offsets[54] == [1.0, 2.0, 0.0]                 # P1 is G54
     assert emu.log == expected(lines, "grbl")
+
+
+def test_a_resume_after_grbl_restarted_mid_job_needs_rehomed(tmp_path):
+    """The welcome banner in mid-job, unasked, is the board restarting (a brown-out, the
+    spindle's noise): its machine position now counts from 0 where the tool stood, the G54
+    offset in EEPROM is kept, so the work zero has moved by where the tool was. A resume on a
+    board that keeps power when the port opens (no second reset to refuse) cut offset by that."""
+    lines = cnc_lines(400)
+    path = write(tmp_path, lines)
+    emu = grbl(speed=50.0, faults=Faults(reset_after=150))
+    res, stop = run(emu, path, "grbl")
+    assert stop is not None and "restarted in the middle of the job" in str(stop)
+    assert emu.events.count("boot") == 2                       # on open, and in mid-job
+    again = grbl(speed=50.0, reset_on_open=False)
+    with pytest.raises(StiacciatoError, match=r"stopped when GRBL restarted in the middle of "
+                       r"it, after which the machine counts its position from where the tool "
+                       r"stood, and a resume would cut in the wrong place.*--home.*--rehomed"):
+        run(again, path, "grbl", resume=True)
+    assert bytes(again.received) == b""                        # refused before a byte went out
+    res, stop = run(grbl(speed=50.0), path, "grbl", resume=True, rehomed=True)
+    assert stop is None and res.completed and res.resumed_from is not None

@@ -103,6 +103,11 @@ SYNC_POLL_S = 0.2         # status polls while waiting on the machine with polli
 # costs no motion while the machine is slower than the wire: the ring drains into a planner
 # that stays full, then refills in milliseconds.
 SYNC_S = 1.0
+# The stop's reason when the welcome banner comes unasked in mid-job: not our soft reset (that
+# comes only after a hold, and a reset in motion says ALARM:3 first) but the board restarting
+# (a brown-out, a spindle's noise, a watchdog), which counts the machine position from 0 where
+# the tool stands. A resume from the journal (`--resume`) would cut offset by that much.
+RESTARTED_MID_JOB = "GRBL restarted in the middle of the job"
 POS_TOL_MM = 0.02         # reported vs programmed position: about a step, far less than a stop
 
 
@@ -580,8 +585,10 @@ class GrblStreamer(Streamer):
                 code = code_of(msg)
                 raise _Stop(f"GRBL ALARM:{code} ({alarm_text(code)})", self._acked_line, kind="alarm")
             if is_banner(msg):
-                raise _Stop("GRBL reset in the middle of the job (welcome banner received): "
-                            "what was buffered is lost", self._acked_line, reset=False, kind="reset")
+                raise _Stop(f"{RESTARTED_MID_JOB} (welcome banner received: the board "
+                            "reset): what was buffered is lost, and its machine position now "
+                            "counts from where the tool stood", self._acked_line, reset=False,
+                            kind="reset")
             self.messages.append(msg)
 
     def _take_status(self, msg: str) -> Status | None:

@@ -20,7 +20,7 @@ from .. import profiles as _profiles
 from ..errors import StiacciatoError
 from . import gcode, journal as _journal, resume as _resume
 from .common import Cancel, Controls, PauseFn, ProgressFn, SendResult, SendStopped
-from .grbl import GrblStreamer
+from .grbl import RESTARTED_MID_JOB, GrblStreamer
 from .link import Link, open_link, parse_sim, serial_defaults
 from .marlin import MarlinStreamer
 
@@ -140,10 +140,16 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
             pre = _resume.cnc_preamble(program, floor, safe_z_mm, plunge, spinup) \
                 if floor > 0 else []
             lost = re.search(r"ALARM:([13])\b", state.stop_reason or "")
-            if lost and not rehomed:  # a hard limit or a reset in motion: steps may be lost
+            why = None
+            if lost:          # a hard limit or a reset in motion: steps may be lost
+                why = (f"the job stopped on GRBL ALARM:{lost.group(1)}, after which the "
+                       "machine's position is likely lost")
+            elif RESTARTED_MID_JOB in (state.stop_reason or ""):   # counted from 0 again
+                why = ("the job stopped when GRBL restarted in the middle of it, after which "
+                       "the machine counts its position from where the tool stood")
+            if why and not rehomed:
                 raise StiacciatoError(
-                    f"the job stopped on GRBL ALARM:{lost.group(1)}, after which the machine's "
-                    "position is likely lost and a resume would cut in the wrong place: home it "
+                    f"{why}, and a resume would cut in the wrong place: home it "
                     "(`stiacciato jog --port PORT --home`; the work zero is kept relative to "
                     "home) or, without switches, zero the tool again at a known point, then "
                     "resume with --rehomed", file=jpath)

@@ -356,9 +356,7 @@ class GrblEmulator(Emulator):
             self.emit("[MSG:Reset to continue]")
         if f.reset_after is not None and self.acks == f.reset_after:
             f.reset_after = None
-            self._reset_state()
-            self.emit_raw(b"\r\n")
-            self.emit(BANNER)
+            self.power_on()        # a brown-out, the spindle's noise, a watchdog: a restart
         if f.vanish_after is not None and self.acks == f.vanish_after:
             self._flush_tx(time.monotonic() + 1e9)
             self.vanish()
