@@ -440,3 +440,24 @@ def test_pause_print_on_the_printer_s_display_holds_the_stream_until_it_resumes(
     assert _file_cmds(emu) == expected(lines, "marlin")
     assert emu.executed_n[1:] == list(range(1, 301))
     assert any("//action:pause" in w for w in res.warnings)
+
+
+def test_a_print_whose_printer_restarted_mid_job_is_never_resumed(tmp_path):
+    # `start` in mid-job: the board came up unhomed, at 0, heaters cold. A resume never homes
+    # and travels from the position the printer had; on a board that keeps power when the port
+    # opens nothing else would notice. Refused before the port opens; a restart in the header
+    # (nothing printed yet) is sent again from the start.
+    lines = printer_lines(600)
+    path = write(tmp_path, lines, "p.gcode")
+    res, stop = run(marlin(faults=Faults(reset_after=250)), path, "marlin")
+    assert stop is not None and "'start' received" in str(stop)
+    assert jr.read(path.with_name("p.gcode.journal")).position_lost
+    again = marlin(reset_on_open=False)
+    with pytest.raises(StiacciatoError, match=r"restarted \(in the middle of the print.*lost "
+                       r"its position: this print cannot be resumed"):
+        run(again, path, "marlin", resume=True, printer_resume=True)
+    assert bytes(again.received) == b""
+    res, stop = run(marlin(faults=Faults(reset_after=4)), path, "marlin")   # after M110 and 3
+    assert stop is not None
+    res, stop = run(marlin(reset_on_open=False), path, "marlin", resume=True)
+    assert stop is None and res.resumed_from == 0 and res.lines_acked == 600

@@ -463,6 +463,15 @@ class MarlinStreamer(Streamer):
         except LinkLost:
             notes.append("the printer could not be reached to turn its heaters off: they may "
                          "still be on")
+        if stop.kind == "reset" and self.journal is not None:
+            # A board that restarted has forgotten where the nozzle is (unhomed, at 0) and let
+            # its heaters go cold on the part: a resume, which never homes, would travel from a
+            # position it no longer has. Journalled so, as a reset on opening the port is.
+            try:
+                self.journal.event("position_lost", reason="the printer restarted in the "
+                                   "middle of the job")
+            except StiacciatoError:
+                pass                    # journal_stop says the journal failed
         journal_stop(self.journal, stop.kind if stop.kind in ("cancel", "lost") else "stop",
                      stop.reason, stop.line, notes)
         where = f"lines up to {self._complete} are complete"

@@ -111,9 +111,6 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
                                   "resuming would skip the wrong lines", file=program.path)
         if state.protocol and state.protocol != protocol:
             raise StiacciatoError(f"the journal is for a {state.protocol} job, not {protocol}")
-        if state.position_lost:
-            raise StiacciatoError("the printer restarted during an earlier resume and lost its "
-                                  "position: this print cannot be resumed", file=jpath)
         if state.finished:
             raise StiacciatoError("the journal says this job completed; nothing to resume",
                                   file=jpath)
@@ -123,6 +120,10 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
             warnings.append(f"nothing had been {'cut' if protocol == 'grbl' else 'printed'} by "
                             f"line {floor}: the file is sent again from the start")
             floor = 0
+        if state.position_lost and floor > 0:
+            raise StiacciatoError("the printer restarted (in the middle of the print, or when "
+                                  "an earlier resume opened the port) and lost its position: "
+                                  "this print cannot be resumed", file=jpath)
         if protocol == "marlin" and fresh:
             pre = []    # a new print from its own start G-code: none of a resume's risks
         elif protocol == "marlin":
