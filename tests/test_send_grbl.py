@@ -430,3 +430,15 @@ def test_a_resume_after_grbl_restarted_mid_job_needs_rehomed(tmp_path):
     assert bytes(again.received) == b""                        # refused before a byte went out
     res, stop = run(grbl(speed=50.0), path, "grbl", resume=True, rehomed=True)
     assert stop is None and res.completed and res.resumed_from is not None
+
+
+def test_a_nul_byte_before_an_ok_is_line_noise_not_a_lost_ok(tmp_path):
+    # `\x00ok` (OctoPrint #1770, Prusa-Firmware #2686): read as a message, the count went one
+    # ok behind and the job stopped at the next sync, "a line was lost on the wire"
+    lines = cnc_lines(300)
+    emu = grbl(faults=Faults(nul_before_ok=100))
+    res, stop = run(emu, write(tmp_path, lines), "grbl")
+    assert stop is None, stop
+    wire = bytes(emu.received).replace(b"?", b"")
+    assert wire == b"$I\n" + b"".join(x.encode() + b"\n" for x in expected(lines, "grbl"))
+    assert emu.executed == expected(lines, "grbl") and res.lines_acked == 300

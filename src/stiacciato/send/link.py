@@ -74,7 +74,9 @@ class Link:
                 cut = _line_end(buf)
                 if cut < 0:
                     break
-                raw = bytes(buf[:cut])
+                # NUL bytes are line noise (a Pi's GPIO UART, some USB adapters: OctoPrint
+                # strips them too); one before an `ok` hid it, and GRBL's count went one behind
+                raw = bytes(buf[:cut]).replace(b"\x00", b"")
                 del buf[: cut + 1]
                 text = raw.decode("ascii", errors="replace").strip("\r\n")
                 if text.strip():

@@ -34,6 +34,7 @@ OPTIONS: dict[str, tuple[tuple[str, ...], str]] = {
     "stray_ok_after": (_BOTH, "count"),
     "reset_after": (_BOTH, "count"),
     "vanish_after": (_BOTH, "count"),
+    "nul_before_ok": (_BOTH, "count"),
     "alarm_after": (("grbl",), "count"),
     "stale_status_ack": (("grbl",), "count"),
     "always_garble_n": (("marlin",), "count"),

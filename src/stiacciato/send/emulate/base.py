@@ -41,6 +41,9 @@ class Faults:
     # many lines are acknowledged; the firmware itself runs on whatever it is sent
     lcd_cancel_after: int | None = None
     lcd_pause_after: int | None = None
+    # the n-th `ok` sent arrives with a NUL byte ahead of it, as boards on a Pi's GPIO UART and
+    # some USB adapters send them (OctoPrint #1770, Prusa-Firmware #2686)
+    nul_before_ok: int | None = None
 
 
 class Emulator:
@@ -70,6 +73,7 @@ class Emulator:
         self._tx_clock = 0.0
         self._tx_pending = b""
         self._line_count = 0       # lines (by newline) received, for fault triggers
+        self._oks = 0              # `ok`s sent, for nul_before_ok
         self._in_line: list[int] = []
 
     # -- lifecycle -------------------------------------------------------------------------
@@ -118,6 +122,10 @@ class Emulator:
     def emit(self, text: str) -> None:
         """Queue one line to the host; it leaves after the bytes before it, at the line rate."""
         data = text.encode("ascii") + self.eol
+        if text.startswith("ok"):
+            self._oks += 1
+            if self._oks == self.faults.nul_before_ok:
+                data = b"\x00" + data
         now = time.monotonic()
         depart = max(self._tx_clock, now) + len(data) * self.byte_time
         self._tx_clock = depart
