@@ -12,6 +12,7 @@ from stiacciato import pipeline
 from stiacciato.job import load
 from stiacciato.scene import stage
 from conftest import poly, write_job
+from test_review_refusals import BASE     # V = (300, 100), main = true on 'floor'
 
 XV, YV = 300.0, 100.0
 # two floor edges and a wall edge, all through V = (300, 100)
@@ -297,6 +298,10 @@ on = "floor"
                                                           "block]\non = \"floor\""), shapes))
     with pytest.raises(Exception, match="block.*meets neither the horizon"):
         stage.compute(job2)                                 # row 101 is not the horizon's
+    # y_V = 100.6 rounds to row 101 (truncating would give 100): now the block is on it
+    job3 = load(write_job(tmp_path / "job3", toml.replace("100.5]", "100.6]").replace(
+        "block]\ntype = \"frontal\"\non = \"floor\"", "block]\non = \"floor\""), shapes))
+    assert {q.label: q for q in stage.compute(job3)[0].planes}["block"].type == "vertical-right"
 
 
 def test_a_main_plane_with_a_type_is_reported_declared(tmp_path):
@@ -326,3 +331,165 @@ def test_a_region_whose_reference_grey_is_not_above_zero_is_warned_of(tmp_path):
         assert r.exit_code == 0 and f"  warning: {w}" in r.output
     assert pipeline.build(write_job(tmp_path / "ok", TOML, SHAPES),
                           until="heightmap").report["warnings"] == []
+
+
+# --- a second scene: the rules the first one does not reach --------------------------------
+# V = (300, 100) given directly. Every expected value below is the spec's formula evaluated by
+# hand; LabelMe rectangles fill their corner pixels inclusively (asserted where it matters).
+
+SHAPES2 = [
+    poly("floor", [[0, 95], [599, 95], [599, 399], [0, 399]]),      # 5 rows above the horizon
+    poly("vase", [[290, 260], [310, 299]], "rectangle"),             # before its master, the rug
+    poly("door", [[20, 60], [80, 140]], "rectangle"),
+    poly("picture", [[30, 70], [70, 70], [30, 110]]),                # lowest row: column 30 only
+    poly("panel", [[500, 60], [560, 140]], "rectangle"),
+    poly("rug", [[280, 300], [320, 350]], "rectangle"),
+    poly("chest", [[420, 200], [470, 240]], "rectangle"),
+    poly("cat", [[100, 150], [130, 170]], "rectangle"),
+    poly("bird", [[150, 200], [170, 215]], "rectangle"),
+]
+
+TOML2 = BASE + """[regions.vase]
+type = "frontal"
+on = "rug"
+[regions.door]
+type = "vertical"
+height = 0.5
+[regions.picture]
+type = "frontal"
+on = "door"
+[regions.panel]
+height = 0.5
+[regions.rug]
+height = 0.8
+[regions.chest]
+type = "frontal"
+on = "floor"
+contact = [450, 460]
+[regions.cat]
+type = "frontal"
+height_at = [440, 220]
+[regions.bird]
+type = "frontal"
+height_at = [200.4, 330.6]
+"""
+
+
+@pytest.fixture(scope="module")
+def scene2(tmp_path_factory):
+    """Built in bands of 64 rows (the default 512 exceeds this picture): each band must use its
+    own rows' distance from the horizon."""
+    from stiacciato.scene import heightmap
+    root = write_job(tmp_path_factory.mktemp("scene2") / "job", TOML2, SHAPES2)
+    job = load(root)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(heightmap, "ROWS_PER_BAND", 64)
+        hm, _, _ = stage.compute(job)
+    return job, hm, {q.label: q for q in hm.planes}
+
+
+def _mask(job, label: str) -> np.ndarray:
+    return job.labels == job.names.index(label) + 1
+
+
+def test_floor_above_the_horizon_is_clipped_to_0_and_counted(scene2):
+    """G_main = (y - 100) / (399 - 100) is negative on rows 95..99: clipped to 0. Those rows
+    hold 600 columns less the door's and the panel's 61 each: 5 x 478 = 2390 clipped pixels.
+    The ramp below holds in every 64-row band."""
+    job, hm, _ = scene2
+    floor = _mask(job, "floor")
+    assert np.all(hm.g[:100][floor[:100]] == 0.0)
+    assert hm.report["regions"]["floor"]["clipped_pixels"] == 2390
+    check(hm, interior(job, "floor") & (np.arange(400) >= 100)[:, None],
+          lambda x, y: (y - 100) / 299)
+
+
+@pytest.mark.parametrize("label,edge,run", [("door", 20, 280), ("panel", 560, 260)])
+def test_non_touching_vertical_planes_take_their_height_at_the_far_column(scene2, label, edge,
+                                                                          run):
+    """height = 0.5 at the column farthest from V (door: x_min = 20, 280 from x_V; panel:
+    x_max = 560, 260 from x_V), so G = 0.5 |x - 300| / 280 or / 260, 0.5 on that column. The
+    door is a bare "vertical": its centroid (x 50) lies left of x_V; the panel is classified."""
+    job, hm, planes = scene2
+    m = _mask(job, label)
+    cols = np.flatnonzero(m.any(axis=0))
+    assert abs(cols[0 if label == "door" else -1] - 300) == run
+    p = planes[label]
+    assert p.type == f"vertical-{'left' if label == 'door' else 'right'}" and p.depth == 0
+    assert p.classified == ("declared" if label == "door" else "auto")
+    assert p.reference == (float(edge), 100.0) and p.g_ref == 0.5
+    check(hm, m, lambda x, y: 0.5 * np.abs(x - 300) / run)
+    assert hm.g[100, edge] == pytest.approx(0.5, abs=1e-7)
+
+
+def test_non_touching_horizontal_lower_plane_takes_its_height_at_the_lowest_row(scene2):
+    """The rug (rows 300..350, crossing x_V): G = 0.8 (y - 100) / (350 - 100)."""
+    job, hm, planes = scene2
+    rows = np.flatnonzero(_mask(job, "rug").any(axis=1))
+    assert (rows[0], rows[-1]) == (300, 350)
+    p = planes["rug"]
+    assert p.type == "horizontal-lower" and p.reference == (300.0, 350.0)
+    check(hm, _mask(job, "rug"), lambda x, y: 0.8 * (y - 100) / 250)
+
+
+def test_a_slave_listed_before_its_master_is_solved_after_it(scene2):
+    """The vase comes before the rug in the file; its default contact is the pixel below its
+    lowest row, (300, 300), where the rug's function is 0.8 x 200 / 250 = 0.64."""
+    job, hm, planes = scene2
+    assert job.names.index("vase") < job.names.index("rug")
+    p = planes["vase"]
+    assert p.contact == (300.0, 300.0) and p.depth == 1
+    assert p.g_ref == pytest.approx(0.64, abs=1e-12)
+    check(hm, _mask(job, "vase"), lambda x, y: np.full_like(x, 0.64))
+
+
+def test_frontal_on_a_wall_reads_the_walls_function_below_its_lowest_pixel(scene2):
+    """The picture hangs on the door (a vertical plane: G depends on x). Its lowest row, 110,
+    holds column 30 only, so c = (30, 111) — the mean x of that row, not the region's centroid
+    (about 43) — and g_r = 0.5 x (300 - 30) / 280."""
+    job, hm, planes = scene2
+    m = _mask(job, "picture")
+    assert np.flatnonzero(m[110]).tolist() == [30] and not m[111:].any()
+    p = planes["picture"]
+    g = 0.5 * 270 / 280
+    assert p.contact == (30.0, 111.0) and p.g_ref == pytest.approx(g, abs=1e-12)
+    check(hm, m, lambda x, y: np.full_like(x, g))
+
+
+def test_grey_above_1_is_clipped_and_height_at_reads_the_clipped_heightmap(scene2):
+    """The chest's contact (450, 460) lies below the floor's lowest row: g_r = 360 / 299 > 1,
+    so every one of its 51 x 41 pixels is clipped to 1 and counted. The cat's height_at
+    (440, 220) lies on the chest: it reads the heightmap there, 1, not the function's 1.204."""
+    job, hm, planes = scene2
+    chest = _mask(job, "chest")
+    assert planes["chest"].g_ref == pytest.approx(360 / 299)
+    assert chest.sum() == 51 * 41 and np.all(hm.g[chest] == 1.0)
+    assert hm.report["regions"]["chest"]["clipped_pixels"] == 51 * 41
+    assert planes["cat"].g_ref == 1.0
+    assert np.all(hm.g[_mask(job, "cat")] == 1.0)
+
+
+def test_height_at_is_read_at_the_pixel_the_point_rounds_to(scene2):
+    """[200.4, 330.6] is pixel (x 200, y 331), on the floor: g = (331 - 100) / 299, not the
+    floor's function at the unrounded point, (330.6 - 100) / 299."""
+    job, hm, planes = scene2
+    assert job.labels[331, 200] == job.names.index("floor") + 1
+    g = 231 / 299
+    assert planes["bird"].g_ref == pytest.approx(g, abs=1e-12)
+    check(hm, _mask(job, "bird"), lambda x, y: np.full_like(x, g))
+
+
+def test_three_lines_give_the_spec_least_squares_point_of_the_normalised_lines():
+    """x = 0, x = 2 and y = 0 do not meet. Normalised (a^2 + b^2 = 1) they stack to rows
+    (-1, 0, 0), (-1, 0, 2), (0, 1, 0) (signs aside); A^T A = [[2, 0, -2], [0, 1, 0],
+    [-2, 0, 4]]. Its smallest eigenvalue is 3 - sqrt 5 (< 1, the y block), with eigenvector
+    w = x (sqrt 5 - 1) / 2, so V = (2 / (sqrt 5 - 1), 0) = ((1 + sqrt 5) / 2, 0): the golden
+    ratio. The second line's points are 5 apart, so without the normalisation it would weigh
+    25 times as much; the first two lines alone meet nowhere (parallel)."""
+    from stiacciato.scene.vanishing import residuals, vanishing_point
+    segs = [((0.0, 0.0), (0.0, 1.0)), ((2.0, 0.0), (2.0, 5.0)), ((0.0, 0.0), (7.0, 0.0))]
+    v = vanishing_point(segs)
+    phi = (1 + 5 ** 0.5) / 2
+    assert v == pytest.approx((phi, 0.0), abs=1e-12)
+    # distances in pixels from V to each line, unsigned
+    np.testing.assert_allclose(residuals(segs, v), [phi, 2 - phi, 0.0], atol=1e-12)

@@ -38,6 +38,16 @@ REGION_MISTAKES = {
         '[regions.a]\ntype = "horizontal-lower"\nheight = 0.5\n',
         [poly("a", [[400, 50], [450, 100]], "rectangle")],
         "region 'a'", "lies on the horizon"),
+    "reference on the vertical through V (planes)": (
+        '[regions.a]\ntype = "vertical-left"\nheight = 0.5\n',
+        [poly("a", [[300, 200], [350, 250]], "rectangle")],
+        "region 'a'", "lies on the vertical through V (x = 300)"),
+    "vertical slave of a plane other than the main one (heightmap)": (
+        '[regions.w]\ntype = "vertical-left"\nheight = 0.5\n'
+        '[regions.s]\ntype = "vertical-left"\non = "w"\n',
+        [poly("w", [[20, 150], [120, 250]], "rectangle"),
+         poly("s", [[40, 170], [80, 210]], "rectangle")],
+        "region 's'", "is a vertical-left plane on 'w' (not the main plane): no rule gives"),
     "no contact rule (heightmap)": (
         '[regions.f]\ntype = "frontal"\non = "floor"\n'
         '[regions.t]\ntype = "horizontal-lower"\non = "f"\n',

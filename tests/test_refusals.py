@@ -49,9 +49,13 @@ def test_unclassifiable_region(tmp_path):
            "region 'box'", "cannot be classified", "type")
 
 
-def test_region_crossing_the_horizon_on_both_sides(tmp_path):
-    toml = BASE + '[regions.band]\nheight = 0.2\n'
-    refuse(job(tmp_path, toml, [poly("band", [[100, 90], [500, 110]], "rectangle")]),
+@pytest.mark.parametrize("x0,x1", [(100, 500), (200, 300), (300, 400)])
+def test_region_crossing_the_horizon_on_both_sides(tmp_path, x0, x1):
+    """V = (300, 100). The spec: vertical-left only if all pixels have x < x_V, vertical-right
+    only if all have x > x_V; a band ending or starting on column 300 itself is neither."""
+    toml = BASE.replace("lines = [[[0, 250], [200, 150]], [[599, 249.5], [400, 150]]]",
+                        "vanishing_point = [300, 100]") + '[regions.band]\nheight = 0.2\n'
+    refuse(job(tmp_path, toml, [poly("band", [[x0, 90], [x1, 110]], "rectangle")]),
            "region 'band'", "both sides")
 
 
