@@ -110,3 +110,18 @@ def test_a_ramp_the_solve_turned_backwards_is_made_monotone_by_least_squares():
     assert compress.inversions(g, out)[0] == 0
     for r in (0, 17, 39):
         np.testing.assert_allclose(out[r], isotonic_regression(h[r]).x, atol=1e-12)
+
+
+def test_stiacciato_exact_values_with_the_readme_defaults():
+    """README: foreground 0.5, compression 4. Behind f: h = G / 4; in front: h = f/4 + (G - f).
+    G = 0, 0.25, 0.5, 0.75, 1 -> 0, 0.0625, 0.125, 0.375, 0.625; normalised by 0.625 to meet
+    the depth: 0, 0.1, 0.2, 0.6, 1 (the background takes 0.2 of the depth instead of 0.5)."""
+    g = np.array([[0.0, 0.25, 0.5, 0.75, 1.0]])
+    np.testing.assert_allclose(compress.stiacciato(g), [[0, 0.0625, 0.125, 0.375, 0.625]],
+                               atol=1e-15)
+    np.testing.assert_allclose(compress.compress(g, parse(None)), [[0, 0.1, 0.2, 0.6, 1.0]],
+                               atol=1e-15)
+    # a table's own values: f = 0.6, c = 2 -> 0, 0.125, 0.25, 0.3 + 0.15, 0.3 + 0.4, over 0.7
+    s = parse({"stiacciato": {"foreground": 0.6, "compression": 2}})
+    np.testing.assert_allclose(compress.compress(g, s), [[0, 0.125 / 0.7, 0.25 / 0.7,
+                                                          0.45 / 0.7, 1.0]], atol=1e-15)

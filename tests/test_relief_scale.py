@@ -174,3 +174,45 @@ def test_a_relief_finer_than_the_finest_pitch_is_sampled_at_it(tmp_path: Path):
     wide = scale.fit(hm.g.shape, parse({"width_mm": 200.0}), profiles.load("prusa-mk4"))
     assert scale.coarsen(hm, wide)[0] is hm
     assert "sampled_from" not in stage.run(_ctx(tmp_path, {"width_mm": 200.0}), hm)[1]["relief"]
+
+
+def test_the_limits_themselves_are_allowed():
+    """The paper's 'at least 0.4 mm': a depth of exactly the minimum is taken, 0.399 is not;
+    base + depth exactly the router's 20 mm stock fits, 0.01 mm more does not."""
+    prusa, router = profiles.load("prusa-mk4"), profiles.load("grbl-router")
+    assert prusa.tactile_min_mm == 0.4
+    assert scale.fit((101, 101), parse({"depth_mm": 0.4}), prusa).depth_mm == 0.4
+    with pytest.raises(StiacciatoError, match="depth_mm 0.399 is below"):
+        scale.fit((101, 101), parse({"depth_mm": 0.399}), prusa)
+    s = scale.fit((101, 101), parse({"depth_mm": 17.0, "base_mm": 3.0}), router)
+    assert (s.base_mm, s.depth_mm) == (3.0, 17.0)
+    with pytest.raises(StiacciatoError, match=r"= 20.01 mm is 0.01 mm over the grbl-router stock"):
+        scale.fit((101, 101), parse({"depth_mm": 17.01, "base_mm": 3.0}), router)
+
+
+def test_a_strip_thinner_than_a_fingertip_is_refused_by_its_smaller_side():
+    """1000 x 10 pitches at 200 mm wide is 2 mm tall: the smaller side decides (10 mm)."""
+    with pytest.raises(StiacciatoError, match=r"200 x 2 mm: a side under 10 mm"):
+        scale.fit((11, 1001), parse({"width_mm": 200.0}), profiles.load("prusa-mk4"))
+
+
+def test_a_square_on_a_square_tie_names_the_upright_limit():
+    """401 x 401 samples on the router's 600 x 400 area: 1 mm a pitch either way round; a tie
+    is not turned, and the limit named is the upright y side."""
+    s = scale.fit((401, 401), parse({}), profiles.load("grbl-router"))
+    assert not s.turned and s.limit == "grbl-router work area y (400 mm)"
+
+
+def test_coarsened_rows_round_to_the_nearest_pitch():
+    """481 x 640 samples of 0.0375 mm: 23.9625 x 18 mm. 0.05 mm gives 480 columns at
+    23.9625 / 479 = 0.0500261 mm; 18 / 0.0500261 = 359.81 pitches, rounded 360, so 361 rows
+    and a height 18.009 mm (flooring to 359 pitches would be 17.96 mm, 0.81 of a pitch off)."""
+    hm = synth_scene.piazza(rows=481, cols=640)
+    size = scale.fit(hm.g.shape, parse({"width_mm": 639 * 0.0375, "depth_mm": 2.0}),
+                     profiles.load("prusa-mk4"))
+    assert size.height_mm == pytest.approx(18.0)
+    coarse, csize = scale.coarsen(hm, size)
+    pitch = 639 * 0.0375 / 479
+    assert coarse.g.shape == (361, 480) and csize.mm_per_px == pytest.approx(pitch)
+    assert csize.height_mm == pytest.approx(360 * pitch)
+    assert abs(csize.height_mm - 18.0) < pitch / 2
