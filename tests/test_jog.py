@@ -168,20 +168,26 @@ def test_jog_on_a_terminal_reads_arrow_and_page_keys(tmp_path):
     os.close(slave)
     out = b""
 
-    def pump(seconds: float) -> None:
+    def pump(seconds: float, until: bytes | None = None) -> None:
+        """Read what the jog prints for `seconds`, or until `until` appears in new output."""
         nonlocal out
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
+        start, end = len(out), time.monotonic() + seconds
+        while time.monotonic() < end and not (until and until in out[start:]):
             import select
             if select.select([master], [], [], 0.05)[0]:
                 try:
                     out += os.read(master, 4096)
                 except OSError:
                     return
-    pump(3.0)
-    for key in (b"\x1b[C", b"\x1b[6~", b"z", b"q"):     # right, PgDn, set Z, quit
+    # Each key waits for the jog to be ready for it, not for a set time: on a loaded machine
+    # the start (which flushes keys typed before it) and each jog can take seconds, and a key
+    # during a running jog is ignored.
+    pump(120.0, until=b"q: quit")                         # the help line: keys are read now
+    at_x1 = b"Idle  X    1.000 Y    0.000"                # the status line, jog over
+    for key, done in ((b"\x1b[C", at_x1), (b"\x1b[6~", at_x1 + b" Z   -1.000"),
+                      (b"z", b"set Z-7.54 here"), (b"q", None)):   # right, PgDn, set Z, quit
         os.write(master, key)
-        pump(0.8)
+        pump(60.0 if done else 0.3, until=done)
     assert proc.wait(timeout=10) == 0, out.decode(errors="replace")
     pump(0.3)
     os.close(master)
