@@ -48,8 +48,12 @@ def render(z: np.ndarray, mm_per_px: float) -> np.ndarray:
     top = shade(z, pitch)
     zmax = float(z.max()) if z.size else 1.0
     exag = max(1.0, PROFILE_PX / max(zmax / pitch, 1e-9))
-    front = _profile(z[z.shape[0] // 2], pitch, exag)           # section at mid-height
-    side = _profile(z.max(axis=1), pitch, exag).T[:, ::-1]     # seen from the right
+    # both strips as tall as the highest point, so the corner between them holds the caption
+    # (sized by the mid row alone, a low middle, such as a painting's walls at the horizon,
+    # cut the caption off at the picture's bottom edge)
+    n = int(math.ceil(zmax / pitch * exag)) + 4
+    front = _profile(z[z.shape[0] // 2], pitch, exag, n)        # section at mid-height
+    side = _profile(z.max(axis=1), pitch, exag, n).T[:, ::-1]  # seen from the right
     h, w = top.shape
     ph = front.shape[0]
     gap = 8
@@ -66,10 +70,9 @@ def render(z: np.ndarray, mm_per_px: float) -> np.ndarray:
     return canvas
 
 
-def _profile(height_mm: np.ndarray, pitch: float, exag: float) -> np.ndarray:
-    """A silhouette strip: dark below the profile curve, white above."""
+def _profile(height_mm: np.ndarray, pitch: float, exag: float, n: int) -> np.ndarray:
+    """A silhouette strip n rows tall: dark below the profile curve, white above."""
     px = np.asarray(height_mm, dtype=np.float64) / pitch * exag
-    n = int(math.ceil(px.max())) + 4 if px.size else 4
     rows = np.arange(n)[::-1][:, None]                # 0 at the bottom row
     return np.where(rows < px[None, :], 0.35, 1.0)
 
