@@ -366,6 +366,14 @@ def test_gcode_command_end_to_end(tmp_path, profile):
         assert f"after roughing, set Z{t['z_mm']:g} on the floor at X{t['x_mm']:g} " \
             f"Y{t['y_mm']:g}" in result.output      # piazza's top is a 1.5 mm strip: the floor
         assert f"a touch plate fits only within the {t['width_mm']:g} mm flat" in result.output
+        # `build --until gcode` is the same build and tells the operator the same (it printed
+        # neither the cutting time nor where to zero the finishing tool)
+        built = CliRunner().invoke(main, ["build", str(REPO / "jobs" / "piazza"), "--out",
+                                          str(out), "--profile", profile, "--until", "gcode"])
+        assert built.exit_code == 0, built.output
+        assert "(up to date: heightmap, relief, solid, gcode)" in built.output
+        summary = result.output.split("\n", 3)[3]       # after the header and the two files
+        assert summary and summary in built.output
         again = CliRunner().invoke(main, ["gcode", str(REPO / "jobs" / "piazza"), "--out",
                                           str(out), "--profile", profile, "--one-file"])
         assert again.exit_code == 0, again.output       # and the split files are gone

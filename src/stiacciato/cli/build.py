@@ -11,7 +11,7 @@ import click
 from .. import pipeline
 from ..send.session import check_machine
 from ..errors import StiacciatoError
-from .gcode import jog_command, zero_after_roughing
+from .gcode import echo_summary, jog_command, zero_after_roughing
 from .progress import reporter
 
 
@@ -92,6 +92,8 @@ def command(job: Path, out: Path | None, until: str | None, profile: str | None,
         click.echo(f"  solid {s['triangles']} triangles, deviation {s['deviation_mm']:.3f} mm, "
                    f"volume {s['volume_mm3'] / 1000:.1f} cm3, watertight: "
                    f"{'yes' if s['checks']['ok'] else 'NO'}")
+    if "gcode" in rep["stages"] and rep.get("gcode", {}).get("machine") in ("fdm", "cnc"):
+        echo_summary(rep["gcode"], warnings=False)     # its warnings are among those above
     for stage in rep["stages"]:
         files = " ".join(rep["outputs"].get(stage, []))
         if not files and stage == "gcode":     # an export-only machine (a PolyJet)

@@ -42,6 +42,13 @@ def command(job: Path, out: Path | None, profile: str | None, direction: str | N
     click.echo(f"gcode for {rep['job']} -> {result.out_dir} ({rep['timings_s']['total']:.2f} s)")
     for name in g.get("files", []):
         click.echo(f"  {name}")
+    echo_summary(g)
+
+
+def echo_summary(g: dict, warnings: bool = True) -> None:
+    """The G-code's figures and the operator's instructions (time, where to zero after
+    roughing), for `gcode` and for `build` through the gcode stage alike; `build` prints the
+    report's warnings with its own, hence `warnings`."""
     if g.get("machine") == "fdm":
         click.echo(f"  {g['layers']} layers of {g['layer_height_mm']:g} mm; print "
                    f"{g.get('print_time', '?')}; filament {g.get('filament_g', '?')} g "
@@ -72,7 +79,7 @@ def command(job: Path, out: Path | None, profile: str | None, direction: str | N
                            f"corners finer than the ball): up to {sim['max_material_left_mm']:g} "
                            "mm left there")
         # the toolpath's own (the ball taking the whole depth) as well as the simulation's
-        for w in g.get("warnings", []):
+        for w in g.get("warnings", []) if warnings else []:
             click.echo(f"  warning: {w}")
     else:
         click.echo(f"  {g.get('note', 'no G-code for this profile')}")
