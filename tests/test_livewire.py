@@ -225,3 +225,27 @@ def test_a_figure_cut_by_the_frame_keeps_the_frame_as_its_edge():
         near = np.array([(x, 30.0)] + arc + [(x, 370.0), (x, 200.0)])
         got = iou(mask_of(livewire.snap(img, near), truth.shape), truth)
         assert got >= 0.97, f"x = {x}: IoU {got:.3f}"
+
+
+def test_a_seed_clicked_off_the_edge_leaves_no_spur():
+    """A seed 12 px out in the flat background: the path ran out to it and back, and fillPoly
+    painted that hairline into the region (a 10 px spike, up to 1 px wide; on Steenwijck's St
+    Jerome three such hairs stuck out of the saint and his desk)."""
+    rng = np.random.default_rng(1)
+    truth = disc()
+    img = paint(truth, (200, 180, 150), (60, 90, 120), rng)
+    ang = np.radians(np.arange(0, 360, 45))
+    seeds = np.c_[240 + 130 * np.cos(ang), 210 + 130 * np.sin(ang)]
+    seeds[2] = [240, 210 + 130 + 12]                       # below the rim at (240, 340)
+    poly = livewire.snap(img, seeds)
+    got = np.zeros(truth.shape, np.uint8)
+    cv2.fillPoly(got, [np.rint(poly).astype(np.int32).reshape(-1, 1, 2)], 1)
+    got = got.astype(bool)
+    outside = cv2.distanceTransform((~truth).astype(np.uint8), cv2.DIST_L2, 3)
+    assert outside[got].max() < 4.0                        # the spur's forked foot, 3 px (was 10)
+    assert iou(got, truth) > 0.99
+    # and a hair exactly retraced is cut as well, the path's seam included
+    hair = np.array([[0, 0], [1, 0], [2, 0], [3, 0], [3, 1], [3, 2], [3, 3], [3, 2], [3, 1],
+                     [3, 0], [4, 0], [5, 0], [5, 5], [0, 5]])
+    assert livewire._drop_spurs(hair).tolist() == [[0, 0], [1, 0], [2, 0], [3, 0], [4, 0],
+                                                   [5, 0], [5, 5], [0, 5]]

@@ -29,6 +29,8 @@ SEED_SNAP = 3         # a seed moves to the strongest edge within this radius (p
 BORDER = 1.0          # a seed this near the picture's edge (pixels) is on it: the edge is the
                       # boundary there, so it is not snapped, and two on one edge join straight
 SIMPLIFY = 0.5        # the snapped pixel path is simplified to within this (pixels)
+SPUR_STEPS = 64       # a spur (the path out to a seed off the edge and back) is this long at most
+SPUR_WIDTH = 1.0      # ... and no wider than this on average (pixels): a hair, not a lobe
 GRAD_TOP = 99.5       # gradient magnitude cost reaches 0 at this percentile of the crop's
 
 
@@ -155,10 +157,46 @@ def snap(image: np.ndarray, seeds: np.ndarray, *, pad: int = PAD, seed_snap: int
                min(max(a[0], b[0]) + m + 1, cw), min(max(a[1], b[1]) + m + 1, ch))
         p = _path(feats, a, b, box)
         pieces.append(p[:-1] if len(p) > 1 else p)          # b starts the next piece
-    path = np.concatenate(pieces).astype(np.int32)
+    path = np.concatenate(pieces)
+    # start mid-way along the first piece: spurs hang at seeds, and one must not straddle the seam
+    path = _drop_spurs(np.roll(path, -(len(pieces[0]) // 2), axis=0)).astype(np.int32)
     if simplify > 0 and len(path) > 3:
         path = cv2.approxPolyDP(path.reshape(-1, 1, 2), simplify, True).reshape(-1, 2)
     return (path + lo).astype(np.float64)
+
+
+def _drop_spurs(path: np.ndarray, steps: int = SPUR_STEPS, width: float = SPUR_WIDTH
+                ) -> np.ndarray:
+    """The closed pixel path without its spurs: where a seed lies off the painted edge (a click
+    in a flat patch, 10 px out), the path runs out to it and back along the same or the
+    neighbouring pixels, and fillPoly paints that hairline into the region (a 1-px ridge on the
+    relief, seen on Steenwijck's St Jerome). A stretch i..j whose ends touch (8-neighbours or
+    the same pixel) and whose loop encloses at most `width` px per step of it is cut to i, j."""
+    n = len(path)
+    if n < 8:
+        return path
+    p = path.astype(np.int64)
+    nxt = np.roll(p, -1, axis=0)
+    twice = np.concatenate([[0], np.cumsum(p[:, 0] * nxt[:, 1] - p[:, 1] * nxt[:, 0])])
+    far = np.full(n, -1)
+    for d in range(3, min(steps, n - 2) + 1):           # the farthest j for each i wins
+        i = np.arange(n - d)
+        j = i + d
+        touch = np.abs(p[i] - p[j]).max(axis=1) <= 1
+        area2 = np.abs(twice[j] - twice[i] + p[j, 0] * p[i, 1] - p[j, 1] * p[i, 0])
+        ok = touch & (area2 <= 2.0 * width * d / 2.0)   # area <= width x half the loop's length
+        far[i[ok]] = j[ok]
+    keep = np.ones(n, dtype=bool)
+    i = 0
+    while i < n:
+        if far[i] > i:
+            keep[i + 1:far[i]] = False
+            i = far[i]
+        else:
+            i += 1
+    q = p[keep]
+    q = q[np.r_[True, np.any(q[1:] != q[:-1], axis=1)]]
+    return q[:-1] if len(q) > 1 and np.all(q[0] == q[-1]) else q
 
 
 # ---------------------------------------------------------------------------------------------
