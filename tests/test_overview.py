@@ -29,3 +29,16 @@ def test_a_label_stays_inside_the_canvas():
     assert x == 2 and y == 996
     x, y = label_origin((795.0, 2.0), (200, 14), taken, (1000, 800))
     assert x == 800 - 200 - 2 and y == 16
+
+
+def test_a_label_centred_on_v_steps_off_its_cross():
+    """The School of Athens: V lies between Plato and Aristotle, and their label was printed
+    through V's cross (at 1910 px: thick 2, font 0.8). It goes to the nearest clear line."""
+    from stiacciato.scene.overview import _v_box
+
+    taken = _v_box((983.95, 776.71), 1.0, 0.8, 2)
+    assert taken == [(970, 733, 1021, 791)]          # the cross (24 px) and the letter up right
+    size = (300, 18)
+    x, y = label_origin((984.0, 778.0), size, taken, (1482, 1910))
+    assert (x, y) == (834, 778 + 9 + 2 * 24)         # a line down is still the cross: two
+    assert not overlaps(taken[-1], taken[0])

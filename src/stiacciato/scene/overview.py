@@ -59,6 +59,7 @@ def draw(image: np.ndarray, hm: Heightmap, extra: list[tuple[str, np.ndarray]] |
 
     boxes = ndimage.find_objects(labels, max_label=len(hm.planes))
     taken: list[tuple[int, int, int, int]] = [_legend_box(font, thick)]
+    taken += _v_box(hm.vanishing_point, scale, font, thick)
     for p, box in zip(hm.planes, boxes):
         if box is None:
             continue
@@ -130,6 +131,17 @@ def label_origin(centre: tuple[float, float], size: tuple[int, int],
         box = (x - 2, y - th - 3, x + tw + 2, y + 5)
     taken.append(box)
     return x, y
+
+
+def _v_box(v: tuple[float, float], scale: float, font: float, thick: int
+           ) -> list[tuple[int, int, int, int]]:
+    """The box V's cross and its letter take (x0, y0, x1, y1), kept clear of region labels: V
+    often lies on a figure or a back wall, and on the School of Athens the label of Plato and
+    Aristotle was printed through the cross ('plato_ar×totle')."""
+    vx, hy = int(round(v[0] * scale)), int(round(v[1] * scale))
+    (tw, th), _ = cv2.getTextSize("V", cv2.FONT_HERSHEY_SIMPLEX, font * 1.4, thick + 1)
+    r = 6 * thick + 2
+    return [(vx - r, hy - r - th, vx + r + tw, hy + r)]
 
 
 def _colour(p) -> tuple[int, int, int]:
