@@ -341,6 +341,32 @@ def test_each_edit_rebuilds_from_the_right_stage(tmp_path):
     assert r.report["regions"]["angel"]["g_ref"] == 0.36
 
 
+def test_other_code_rebuilds_everything_though_the_version_is_the_same(tmp_path, monkeypatch):
+    """A `git pull` or a local fix keeps version 0.1.0: a build must not take the outputs that
+    the old code made as up to date (a reviewer's livewire fix needed --force to show)."""
+    from stiacciato import fingerprint
+
+    root = write_job(tmp_path / "job", TOML, SHAPES)
+    assert pipeline.build(root, until="relief").ran == ("heightmap", "relief")
+    assert pipeline.build(root, until="relief").ran == ()
+    monkeypatch.setattr(pipeline, "code_digest", lambda: "other code")
+    assert pipeline.build(root, until="relief").ran == ("heightmap", "relief")
+    monkeypatch.undo()
+    # the digest is of the package's source files: one byte more in one of them changes it
+    pkg = tmp_path / "pkg"
+    (pkg / "scene").mkdir(parents=True)
+    (pkg / "scene" / "planes.py").write_text("x = 1\n")
+    (pkg / "notes.txt").write_text("not code\n")
+    before = fingerprint.code_digest(pkg)
+    fingerprint.code_digest.cache_clear()
+    (pkg / "notes.txt").write_text("still not code\n")
+    assert fingerprint.code_digest(pkg) == before
+    fingerprint.code_digest.cache_clear()
+    (pkg / "scene" / "planes.py").write_text("x = 2\n")
+    assert fingerprint.code_digest(pkg) != before
+    fingerprint.code_digest.cache_clear()
+
+
 def test_a_second_ctrl_c_while_the_batch_stops_still_gives_its_record(three, monkeypatch):
     """The second Ctrl-C lands while the workers are being stopped (deterministically here):
     it must not replace the batch's Interrupted, whose record the CLI writes, by a bare

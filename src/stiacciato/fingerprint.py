@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from dataclasses import asdict, is_dataclass
@@ -10,6 +11,17 @@ from typing import Any
 
 _CHUNK = 1 << 20
 _file_cache: dict[tuple[str, int, int], str] = {}
+PACKAGE = Path(__file__).resolve().parent
+
+
+@functools.cache
+def code_digest(root: Path = PACKAGE) -> str:
+    """sha256 over the package's own source (paths and bytes): a stage built by other code is
+    not up to date, though the version number did not change (a `git pull`, a local fix)."""
+    h = hashlib.sha256()
+    for f in sorted(p for p in root.rglob("*") if p.suffix in (".py", ".toml", ".ini")):
+        h.update(f.relative_to(root).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()
 
 
 def file_digest(path: str | Path) -> str:

@@ -13,8 +13,8 @@ table under the command line's overrides, checked, as a frozen dataclass, parsed
 package's `settings.parse(table, options, file)`, which every build (for the tables of stages
 it does not run) and tests call as well.
 
-A stage whose fingerprint (its inputs, its predecessor's fingerprint and the package version)
-matches the last published build, and whose files are all there, is skipped. Outputs are
+A stage whose fingerprint (its inputs, its predecessor's fingerprint, the package's version and
+its code) matches the last published build, and whose files are all there, is skipped. Outputs are
 staged in a hidden folder inside the output folder and published (renamed into place,
 report.json last) only when every requested stage succeeded, so a failed or killed build leaves
 the earlier outputs as they were.
@@ -36,7 +36,7 @@ from . import __version__
 from . import profiles as profiles_mod
 from .errors import StiacciatoError
 from .files import dangling_link, read_report, write_json
-from .fingerprint import digest
+from .fingerprint import code_digest, digest
 from .job import config as config_mod
 from .job.loader import resolve_root
 from .job.model import Job, JobConfig
@@ -205,7 +205,7 @@ def build(
         ran: list[str] = []
         skipped: list[str] = []
         results: dict[str, Any] = {}
-        previous_fp = __version__
+        previous_fp = digest({"version": __version__, "code": code_digest()})
         previous: tuple[str, ModuleType] | None = None
         for name, module in wanted:
             fp = digest({"stage": name, "after": previous_fp, "inputs": module.fingerprint(ctx)})
