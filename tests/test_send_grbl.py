@@ -34,6 +34,8 @@ def test_10k_lines_execute_once_in_order_within_buffer(tmp_path):
     assert emu.executed == expected(lines, "grbl")       # every line once, in order
     assert emu.overruns == 0
     assert 0 < emu.max_unacked <= 128                    # seen from the controller's side
+    # the longest line's bytes are kept free, for a spurious ok (test_stray_ok_cannot_overrun)
+    assert emu.max_unacked <= 128 - max(len(x) + 1 for x in expected(lines, "grbl"))
     assert emu.max_ring > 128 - 2 * 22                   # and the buffer was really kept full
     assert emu.planner_size == 15
     st = jr.read(res.journal)
@@ -72,12 +74,15 @@ def test_dollar_settings_go_send_and_wait(tmp_path):
     assert emu.executed == [x for x in expected(lines, "grbl") if not x.startswith("$")]
 
 
-def test_dollar_line_waits_for_an_idle_report_asked_for_after_the_last_ok(tmp_path):
+@pytest.mark.parametrize("latency_s", [0.0, 0.1])
+def test_dollar_line_waits_for_an_idle_report_asked_for_after_the_last_ok(tmp_path, latency_s):
     # The `ok` of the move before `$110` arrives right behind an `Idle` report GRBL made before
     # it parsed that move: believing it sends `$110` into a running machine (error:8). Only a
-    # report asked for after that `ok` can say the machine is idle.
+    # report asked for after that `ok` can say the machine is idle. With a slow adapter
+    # (latency) the answer to that `?` is not in yet when the sender looks again.
     lines = ["G1 X20 F1200", "$110=2500", "G1 X0"]                  # the move takes 1 s
-    emu = grbl(speed=1.0, faults=Faults(stale_status_ack=2))        # acks: $I, then the move
+    emu = grbl(speed=1.0, faults=Faults(stale_status_ack=2),        # acks: $I, then the move
+               latency_s=latency_s)
     res, stop = run(emu, write(tmp_path, lines), "grbl")
     assert stop is None, stop
     assert emu.errors == [] and emu.settings[110] == 2500
@@ -442,3 +447,18 @@ def test_a_nul_byte_before_an_ok_is_line_noise_not_a_lost_ok(tmp_path):
     wire = bytes(emu.received).replace(b"?", b"")
     assert wire == b"$I\n" + b"".join(x.encode() + b"\n" for x in expected(lines, "grbl"))
     assert emu.executed == expected(lines, "grbl") and res.lines_acked == 300
+
+
+def test_a_line_of_79_characters_goes_and_one_of_80_is_refused_before_anything_is_sent(tmp_path):
+    # GRBL keeps LINE_BUFFER - 1 = 79 characters of a line (the 80th byte of its buffer ends
+    # it) and answers a longer one with error:11 without running it.
+    longest = "G0X1." + "0" * 74                                   # 79 characters
+    emu = grbl()
+    res, stop = run(emu, write(tmp_path, ["G21", longest, "G0X0"]), "grbl")
+    assert stop is None, stop
+    assert emu.errors == [] and emu.executed == ["G21", longest, "G0X0"]
+    emu = grbl()
+    res, stop = run(emu, write(tmp_path, ["G21", longest + "0", "G0X0"]), "grbl")
+    assert res is None and stop.line == 2
+    assert "line is 80 characters; GRBL takes at most 79" in str(stop)
+    assert bytes(emu.received).replace(b"?", b"") == b"$I\n" and emu.executed == []

@@ -187,3 +187,16 @@ def test_a_job_stopped_before_its_first_cut_is_sent_again_from_the_start(tmp_pat
     lines = ["G21 G90", "M5", "G0 Z5", "M3 S12000", "G4 P1", "G0 X1 Y1", "G1 Z-1 F100", "X5"]
     prog = gcode.load(write(tmp_path, lines), "grbl")
     assert resume.nothing_cut(prog, 6) and not resume.nothing_cut(prog, 7)
+
+
+def test_printer_preamble_heats_lifts_travels_then_lowers_exactly(tmp_path):
+    """Warm enough to let go of the part, lifted relative (2 mm up from wherever the nozzle
+    sits, not to Z2), full heat, E and fan restored; then over the resume point and only then
+    down onto the print (lowering first would drag the nozzle across it)."""
+    path = write(tmp_path, ["M140 S60", "M104 S215", "G90", "M82", "G28", "M106 S128",
+                            "G1 Z0.4 F600", "G1 X10 Y20 E1.5 F1800", "G1 X12 Y20 E2.25"],
+                 "p.gcode")
+    pre = [ln.text for ln in resume.printer_preamble(gcode.load(path, "marlin"), 9)]
+    assert pre == ["M140 S60", "M109 S180", "G91", "G1 Z2 F600", "G90", "M104 S215",
+                   "M190 S60", "M109 S215", "G90", "M82", "G92 E2.25", "M106 S128",
+                   "G1 X12 Y20 F3000", "G1 Z0.4 F600", "G1 F1800"]

@@ -105,6 +105,9 @@ def test_reset_or_vanished_port_stops_with_the_journal(tmp_path, fault, kind):
     assert stop is not None and kind in str(stop)
     st = jr.read(path.with_name("p.gcode.journal"))
     assert not st.finished and 0 < st.complete <= st.acked <= 250
+    # every line there is a move: the last 16 acknowledged (Marlin's planner) may not have
+    # run, and 2 more are doubted for an ok the link faked or ate
+    assert st.complete == st.acked - 16 - 2
     assert _file_cmds(emu)[: st.complete] == expected(lines[: st.complete], "marlin")
 
 
@@ -252,7 +255,12 @@ def test_an_ok_lost_on_the_wire_does_not_stall_the_job(tmp_path, temps_on_ok):
     assert res.completed and res.lines_acked == 300
     assert [c for c in _file_cmds(emu) if c != "M105"] == expected(lines, "marlin")
     assert _file_cmds(emu).count("M105") <= 4          # one probe a lost ok, no endless probing
-    assert any("lost on the wire" in w for w in res.warnings)
+    # the M105's ok credits the line before it at once when it carries the temperatures;
+    # without them the probe is given up on after another silence
+    lost = ("1 'ok'(s) lost on the wire before N{n} M105; going on" if temps_on_ok else
+            "an 'ok' was lost on the wire (no answer to N{n} M105 for 0.3 s); going on")
+    assert res.warnings == [w for n in (150, 200)
+                            for w in (f"no answer for 0.3 s; sent N{n} M105", lost.format(n=n))]
     assert jr.read(res.journal).finished
 
 

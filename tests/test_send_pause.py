@@ -200,11 +200,12 @@ def test_pause_messages_come_from_the_file_as_written(tmp_path):
                                            5: "Swap"}
 
 
-@pytest.mark.parametrize("report_buffer", [True, False])
-def test_grbl_a_feed_hold_before_the_m0_is_not_the_pause(tmp_path, report_buffer):
+@pytest.mark.parametrize("report_buffer,last_move", [(True, False), (False, False), (True, True)])
+def test_grbl_a_feed_hold_before_the_m0_is_not_the_pause(tmp_path, report_buffer, last_move):
     """The operator presses feed hold while moves before the M0 are still planned: Hold:0 with
     the M0 next to acknowledge, yet not the pause. Nobody is asked, no `~` goes; after the
-    operator's own cycle start the real M0 asks exactly once (with Bf or by the position)."""
+    operator's own cycle start the real M0 asks exactly once (with Bf or by the position).
+    `last_move`: the hold comes during the very last move, one block planned (Bf:14)."""
     import threading
     lines = tool_change_lines(30, 20)
     lines.insert(lines.index("M5"), "G1 X50 Y50 F600")      # a long cut right before the change
@@ -221,12 +222,19 @@ def test_grbl_a_feed_hold_before_the_m0_is_not_the_pause(tmp_path, report_buffer
 
     def operator() -> None:
         end = time.monotonic() + 30
-        while not (emu.flow == "sync" and emu.planner) and time.monotonic() < end:
-            time.sleep(0.005)
-        time.sleep(0.1)
-        with emu._lock:
-            held["planner"] = len(emu.planner)
-            emu.on_byte(0x21)                              # feed hold on the machine
+        while time.monotonic() < end:
+            with emu._lock:
+                if last_move and emu.flow == "sync" and emu._motion_blocks() == 1:
+                    held["planner"] = len(emu.planner)
+                    emu.on_byte(0x21)                      # hold in the last move at once
+                    break
+            if not last_move and emu.flow == "sync" and emu.planner:
+                time.sleep(0.1)
+                with emu._lock:
+                    held["planner"] = len(emu.planner)
+                    emu.on_byte(0x21)                      # feed hold on the machine
+                break
+            time.sleep(0.002)
         time.sleep(1.5)                                    # several Hold:0 reports go by
         held["calls"] = list(calls)
         held["tildes"] = bytes(emu.received).count(b"~")
