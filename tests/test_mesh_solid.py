@@ -196,3 +196,37 @@ def test_quadric_decimation_comparison_meets_the_same_bound():
     qv, qt = surface.qem(z, 0.05, start=dt.shape[0])
     assert surface.max_deviation(z, qv, qt) <= 0.05 + 1e-6
     assert qt.shape[0] >= dt.shape[0] * 0.8
+
+
+def test_the_solid_is_closed_from_a_top_in_either_winding_and_its_back_is_flat_at_zero():
+    """close() orients the top up itself (a triangulator may hand it either way) and builds the
+    back, centre included, exactly on z = 0: the base's thickness is the relief's z there."""
+    z = 2.0 + synth_scene.steps(0.3).g.astype(np.float64) * 4.0
+    v, t = surface.delatin(z, 0.05)
+    top = solid.to_mm(v, z.shape[0], 0.5)
+    for tris in (t, t[:, ::-1]):
+        verts, faces, info = solid.close(top, tris)
+        assert check.edge_check(faces)["ok"] and info["top_triangles"] == len(t)
+        assert info["flipped_top_triangles"] in (0, len(t))
+        assert_watertight(verts, faces)
+        assert np.array_equal(verts[: len(top)], top)             # the top as given
+        assert np.all(verts[len(top):, 2] == 0.0)                # walls' feet and the back
+
+
+def test_the_checks_refuse_a_face_turned_over_and_a_solid_with_a_hole_through_it():
+    import manifold3d
+
+    cube = manifold3d.Manifold.cube([4.0, 4.0, 1.0])
+    ring = cube - manifold3d.Manifold.cube([2.0, 2.0, 3.0]).translate([1.0, 1.0, -1.0])
+    for m, genus in ((cube, 0), (ring, 1)):
+        mesh = m.to_mesh()
+        verts = np.asarray(mesh.vert_properties, np.float64)[:, :3]
+        faces = np.asarray(mesh.tri_verts, np.int64)
+        res = check.check(verts, faces)
+        assert res["edge_count"]["ok"] and res["manifold3d"]["genus"] == genus
+        assert res["ok"] is (genus == 0)                         # a ring is no relief
+    turned = faces.copy()
+    turned[0] = turned[0, ::-1]
+    edges = check.edge_check(turned)
+    assert edges["edges_not_in_two_faces"] == 0 and edges["directed_edges_repeated"] == 3
+    assert not edges["ok"]

@@ -200,3 +200,18 @@ def test_printer_preamble_heats_lifts_travels_then_lowers_exactly(tmp_path):
     assert pre == ["M140 S60", "M109 S180", "G91", "G1 Z2 F600", "G90", "M104 S215",
                    "M190 S60", "M109 S215", "G90", "M82", "G92 E2.25", "M106 S128",
                    "G1 X12 Y20 F3000", "G1 Z0.4 F600", "G1 F1800"]
+
+
+def test_a_resumed_run_killed_before_any_progress_still_resumes_after_the_same_line(tmp_path):
+    # A resume from line 10 killed (power cut, SIGKILL) before anything past it ran, with no
+    # stop record: the next resume must again go on after line 10, not skip line 11.
+    j = jr.Journal(tmp_path / "a.journal", flush_s=0.0)
+    j.start(file="a.nc", sha256="x", protocol="grbl", lines=30, resume_from=10)
+    j.ack(11, complete=10)
+    j.close()
+    st = jr.read(tmp_path / "a.journal")
+    assert (st.acked, st.complete, st.finished) == (11, 10, False)
+    j = jr.Journal(tmp_path / "b.journal", flush_s=0.0)
+    j.start(file="a.nc", sha256="x", protocol="grbl", lines=30, resume_from=10)
+    j.close()
+    assert jr.read(tmp_path / "b.journal").complete == 10
