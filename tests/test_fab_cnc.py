@@ -47,6 +47,58 @@ def assert_grbl(text: str) -> None:
         assert leftover == "", (n, line)
 
 
+def replay(text: str) -> list[tuple[str, str, tuple[float, float, float], float | None]]:
+    """Every line of a GRBL file as (line, motion mode, position after it, feed): an
+    interpreter independent of the planner, so the file is checked, not the toolpath."""
+    pos, mode, feed, out = [float("nan")] * 3, None, None, []
+    for line in text.splitlines():
+        code = re.sub(r"\([^)]*\)", "", line)
+        for letter, value in re.findall(r"([A-Z])([-+]?[\d.]+)", code):
+            if letter == "G" and value in ("0", "1"):
+                mode = value
+            elif letter == "F":
+                feed = float(value)
+            elif letter in "XYZ":
+                pos["XYZ".index(letter)] = float(value)
+        out.append((line, mode, tuple(pos), feed))
+    return out
+
+
+def assert_moves_follow_the_toolpath(text: str, tp) -> None:
+    """Rapids only at the safe height; each run rapids over its start, drops to the clearance
+    height, plunges at the plunge feed and cuts exactly the run's points (descents steeper than
+    45 degrees at the plunge feed); the spindle stops and the tool is up before every M0 and at
+    the end, which is over X0 Y0 at the safe height."""
+    moves = replay(text)
+    safe, clear = tp.safe_z_mm, min(1.0, tp.safe_z_mm)
+    cuts, prev, spindle = [], None, "M5"
+    for k, (line, mode, p, f) in enumerate(moves):
+        if re.match(r"M[35](\D|$)", line):
+            spindle = line[:2]
+        if line in ("M0", "M30"):
+            assert spindle == "M5" and prev[2] == safe, (k, line)
+        if line.startswith("G0") and ("X" in line or "Y" in line):
+            assert prev[2] == safe, (k, line)                    # never a rapid in the stock
+        if line.startswith("G1 Z") and " F" in line and "X" not in line:   # a run's plunge
+            assert moves[k - 1][0] == f"G0 Z{gcode.fmt(clear)}", (k, line)
+            cuts.append([p])
+        elif mode == "1" and cuts and line[0] in "XYZ":
+            cuts[-1].append(p)
+        if mode == "1" and cuts and prev is not None and line[0] in "GXYZ":
+            d = np.subtract(p, prev)
+            steep = d[2] < 0 and -d[2] > np.hypot(d[0], d[1])
+            want = {q.tool.plunge_mm_min if (steep or line.startswith("G1 Z")) else
+                    q.tool.feed_mm_min for q in tp.passes}
+            assert f in want, (k, line, f)
+        prev = p
+    assert moves[-1][0] == "M30" and moves[-1][2][:2] == (0.0, 0.0)
+    runs = [r for q in tp.passes for r in q.runs]
+    assert len(cuts) == len(runs)
+    for got, run in zip(cuts, runs):
+        keep = np.concatenate(([True], np.any(np.diff(np.round(run, 3), axis=0) != 0, axis=1)))
+        assert np.array_equal(np.array(got), np.round(run, 3)[keep])
+
+
 @pytest.mark.parametrize("direction", ["x", "y", "both"])
 def test_synthetic_relief_mills_within_tolerance(tmp_path, direction):
     rel = dome_and_box()
@@ -55,6 +107,7 @@ def test_synthetic_relief_mills_within_tolerance(tmp_path, direction):
     files = gcode.write(tp, tmp_path, "dome", split_tools=False)     # one file, M0 between
     text = files[0].read_text()
     assert_grbl(text)
+    assert_moves_follow_the_toolpath(text, tp)
     changes = sum(a.tool != b.tool for a, b in zip(tp.passes, tp.passes[1:]))
     assert text.count("\nM0\n") == changes                      # a pause before each new tool
     assert changes == 1                                        # the flat roughs, the ball finishes
