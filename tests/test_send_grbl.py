@@ -117,10 +117,12 @@ def test_error_stops_resets_and_names_the_line(tmp_path):
     (Faults(reset_after=150), "reset"),
     (Faults(vanish_after=150), "lost"),
 ])
-def test_faults_stop_cleanly_with_a_truthful_journal(tmp_path, fault, kind):
+@pytest.mark.parametrize("report_buffer", [True, False])
+def test_faults_stop_cleanly_with_a_truthful_journal(tmp_path, fault, kind, report_buffer):
+    # without Bf: (GRBL's default $10=1) only an Idle report says the planner is empty
     lines = cnc_lines(400)
     path = write(tmp_path, lines)
-    emu = grbl(speed=50.0, faults=fault)
+    emu = grbl(speed=50.0, faults=fault, report_buffer=report_buffer)
     t0 = time.monotonic()
     res, stop = run(emu, path, "grbl")
     assert time.monotonic() - t0 < 15
