@@ -464,3 +464,14 @@ def test_a_line_of_79_characters_goes_and_one_of_80_is_refused_before_anything_i
     assert res is None and stop.line == 2
     assert "line is 80 characters; GRBL takes at most 79" in str(stop)
     assert bytes(emu.received).replace(b"?", b"") == b"$I\n" and emu.executed == []
+
+
+@pytest.mark.parametrize("latency_s", [0.0, 0.1])
+def test_the_job_ends_only_on_an_idle_report_made_after_the_last_ok(tmp_path, latency_s):
+    # The last move's `ok` comes right behind an Idle report GRBL made before parsing it: the
+    # job is done only when a report asked for later says Idle (the move takes 1 s), else the
+    # sender would close the port, and journal the job finished, with the move still running.
+    emu = grbl(speed=1.0, faults=Faults(stale_status_ack=2), latency_s=latency_s)
+    res, stop = run(emu, write(tmp_path, ["G1 X20 F1200"]), "grbl")
+    assert stop is None, stop
+    assert emu.executed == ["G1X20F1200"] and jr.read(res.journal).finished

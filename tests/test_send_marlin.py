@@ -69,6 +69,8 @@ def test_recoverable_faults_complete_the_job(tmp_path, fault):
     assert len(probes) <= 1
     if fault.garble_line or fault.drop_line:
         assert emu.resends                            # it was recovered by a resend
+        # the ok Marlin prints right behind a Resend acknowledges the rejected line: swallowed
+        assert not any("no line outstanding" in w for w in res.warnings), res.warnings
 
 
 def test_stale_duplicate_resends_are_ignored_with_several_in_flight(tmp_path):
