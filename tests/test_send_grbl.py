@@ -475,3 +475,22 @@ def test_the_job_ends_only_on_an_idle_report_made_after_the_last_ok(tmp_path, la
     res, stop = run(emu, write(tmp_path, ["G1 X20 F1200"]), "grbl")
     assert stop is None, stop
     assert emu.executed == ["G1X20F1200"] and jr.read(res.journal).finished
+
+
+def test_complete_trails_the_acknowledged_line_by_what_may_be_planned_and_two_lines(tmp_path):
+    """Lines 1-30 acknowledged, all moves: without a report 15 blocks may still be planned
+    (lines 16-30), with Bf only those it holds, Idle none; 2 more lines are doubted for an ok
+    the link faked or ate, and nothing passes the line where the counts last agreed."""
+    from collections import deque
+
+    from stiacciato.send import gcode as gc
+    from stiacciato.send.grbl import GrblStreamer, Status
+
+    prog = gc.load(write(tmp_path, [f"G1 X{i} F600" for i in range(1, 41)]), "grbl")
+    for st, sync, done in ((None, 40, 13), (Status("Run"), 40, 13),
+                           (Status("Run", planner_free=10), 40, 23), (Status("Idle"), 40, 28),
+                           (Status("Idle"), 20, 20)):
+        s = GrblStreamer(None, prog)
+        s._items, s._floor, s._complete, s._sync_line = list(prog.lines), 0, 0, sync
+        s._update_complete(29, deque(range(30), maxlen=64), st)
+        assert s._complete == done, (st, sync)
