@@ -230,3 +230,21 @@ def test_the_checks_refuse_a_face_turned_over_and_a_solid_with_a_hole_through_it
     edges = check.edge_check(turned)
     assert edges["edges_not_in_two_faces"] == 0 and edges["directed_edges_repeated"] == 3
     assert not edges["ok"]
+
+
+def test_stl_facets_are_counter_clockwise_from_outside_with_outward_unit_normals(tmp_path):
+    """Each record: the normal, then the corners in the solid's own winding (a slicer that
+    trusts either finds the outside where it is), 50 bytes after an 80-byte header and count."""
+    z = 2.0 + synth_scene.steps(0.3).g.astype(np.float64) * 4.0
+    v, t = surface.delatin(z, 0.05)
+    verts, faces, _ = solid.close(solid.to_mm(v, z.shape[0], 0.5), t)
+    export.write_stl(tmp_path / "a.stl", verts, faces)
+    raw = (tmp_path / "a.stl").read_bytes()
+    n = int(np.frombuffer(raw[80:84], "<u4")[0])
+    assert n == len(faces) and len(raw) == 84 + 50 * n
+    rec = np.frombuffer(raw[84:], np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)),
+                                            ("a", "<u2")]))
+    assert np.array_equal(rec["v"], verts[faces].astype(np.float32))
+    cross = np.cross(verts[faces[:, 1]] - verts[faces[:, 0]], verts[faces[:, 2]] - verts[faces[:, 0]])
+    assert np.allclose(rec["n"], cross / np.linalg.norm(cross, axis=1, keepdims=True), atol=1e-6)
+    assert np.allclose(rec["n"][faces[:, 0] >= len(v)], [0.0, 0.0, -1.0])   # the back: down
