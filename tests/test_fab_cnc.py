@@ -803,3 +803,34 @@ def test_the_fingerprint_records_the_settings_as_given_not_the_defaults(tmp_path
     assert stage.settings(ctx).toolpath.stepover_mm == 1.0      # the settings still parsed
     for profile in ("grbl-router", "prusa-mk4"):
         assert stage.fingerprint(fake_ctx(tmp_path, profile))["settings"] == {}
+
+
+def test_a_finish_cut_half_a_millimetre_too_deep_is_reported_as_a_gouge():
+    """The simulation measures gouges, not only material left: the same finish 0.5 mm lower."""
+    import dataclasses
+
+    rel, c = dome_and_box(), cnc()
+    tp = toolpath.plan(rel, c, toolpath.Settings(direction="x"))
+    before = simulate.simulate(rel, tp, c.tolerance_mm).report["max_gouge_mm"]
+    assert before <= c.tolerance_mm
+    low = tuple(dataclasses.replace(p, runs=tuple(r - [0.0, 0.0, 0.5] for r in p.runs))
+                if p.role == "finish" else p for p in tp.passes)
+    rep = simulate.simulate(rel, dataclasses.replace(tp, passes=low), c.tolerance_mm).report
+    assert 0.5 <= rep["max_gouge_mm"] <= 0.5 + before + 1e-3
+    assert not rep["gouges_within_tolerance"]
+
+
+@pytest.mark.parametrize("direction", ["x", "y"])
+def test_the_finish_reaches_both_edges_whatever_the_step_over(direction):
+    """1 mm step-over on 0.2 mm pixels: every 5th row (column), and the last one too, though
+    199 is no multiple of 5 (else a strip along the edge would keep its stock)."""
+    rel = dome_and_box()
+    tp = toolpath.plan(rel, cnc(), toolpath.Settings(direction=direction, stepover_mm=1.0))
+    fin = [p for p in tp.passes if p.role == "finish"]
+    assert len(fin) == 1 and fin[0].stepover_mm == pytest.approx(1.0)
+    across = np.unique(np.concatenate(fin[0].runs)[:, 1 if direction == "x" else 0])
+    n = rel.z.shape[0 if direction == "x" else 1]
+    lines = np.append(np.arange(0, n, 5), n - 1)
+    if direction == "x":                               # rows count down from Y's top edge
+        lines = n - 1 - lines
+    assert np.array_equal(across, np.round(np.sort(lines) * 0.2, 3))
