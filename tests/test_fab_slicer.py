@@ -142,3 +142,13 @@ def test_prusaslicer_makes_the_layers_expected_between_two_layer_tops(tmp_path, 
     verts = trimesh.load(stl).vertices
     g = stage.run(ctx, SimpleNamespace(stl=stl, vertices=verts, relief=None))[1]["gcode"]
     assert g["layers"] == g["expected_layers"] == {2.05: 13, 3.125: 21}[height]
+
+
+def test_a_first_layer_given_as_a_share_of_the_layer_is_that_share():
+    from stiacciato.fab import slicer
+
+    # PrusaSlicer's ini takes first_layer_height in mm or as a percentage of layer_height
+    assert slicer.first_layer({"first_layer_height": "150%"}, 0.2) == pytest.approx(0.3)
+    assert slicer.first_layer({"first_layer_height": "0.25"}, 0.2) == 0.25
+    assert slicer.first_layer({}, 0.15) == 0.2
+    assert slicer.expected_layers(2.05, 0.15, slicer.first_layer({"first_layer_height": "0.2"}, 0.15)) == 13
