@@ -306,6 +306,14 @@ def test_refuses_a_stepover_of_zero(stepover):
         toolpath.plan(dome_and_box(), cnc(), toolpath.Settings(stepover_mm=stepover))
 
 
+def test_refuses_a_stepover_wider_than_the_tool():
+    # scan lines farther apart than the tool is wide leave ridges no pass touches
+    with pytest.raises(StiacciatoError, match=r"tool 'ball3': step-over 3.5 mm is wider than "
+                                              r"the tool \(3 mm\)"):
+        toolpath.plan(dome_and_box(), cnc(), toolpath.Settings(stepover_mm=3.5))
+    toolpath.plan(dome_and_box(), cnc(), toolpath.Settings(stepover_mm=3.0, direction="x"))
+
+
 def _deep_job(tmp_path: Path) -> Path:
     """A grbl-router job 16 mm deep on a 3 mm base: the stock takes it, the 12 mm flutes not."""
     from conftest import poly, write_job
