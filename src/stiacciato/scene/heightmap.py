@@ -10,7 +10,7 @@ import numpy as np
 
 from ..errors import StiacciatoError
 from ..job.model import Job, Point, RegionSpec
-from . import planes, stats as stats_mod
+from . import planes, slivers, stats as stats_mod
 from .classify import classify, nearest
 from .contacts import below_lowest, farthest_from_v, trapezoid_corner
 from .hierarchy import depths, solve_order
@@ -166,7 +166,7 @@ def build(job: Job, vp: Point) -> Heightmap:
               "background_pixels": background,
               "image_size": [int(job.labels.shape[1]), int(job.labels.shape[0])],
               "warnings": _flattened(planes_, clipped, job)
-              + _far_contacts(job)}
+              + _far_contacts(job) + slivers.warnings(job.labels, job.names)}
     return Heightmap(g=g, labels=job.labels, planes=planes_, vanishing_point=vp, report=report)
 
 
