@@ -496,3 +496,29 @@ def test_complete_trails_the_acknowledged_line_by_what_may_be_planned_and_two_li
         s._items, s._floor, s._complete, s._sync_line = list(prog.lines), 0, 0, sync
         s._update_complete(29, deque(range(30), maxlen=64), st)
         assert s._complete == done, (st, sync)
+
+
+def test_an_alarm_whose_alarm_line_was_lost_stops_on_the_status_report(tmp_path):
+    # A hard limit in the last moves, every line acknowledged, and the `ALARM:1` line lost on
+    # the wire: only the status reports say `<Alarm|…>`. The sender waited for an Idle report
+    # that never comes, for ever; it now stops at the first Alarm report, as for ALARM:N (hold,
+    # reset, journalled), and the resume asks --rehomed: the code, and so whether the position
+    # was kept, is not known.
+    lines = ["G21", "G90", "G0 Z5", "G1 X20 F600", "G1 Y20", "G0 Z5"]
+    path = write(tmp_path, lines)
+    emu = grbl(speed=5.0, faults=Faults(alarm_after=1 + len(lines), alarm_lost=True))
+    stop = _stop_or_give_up(emu, path)
+    assert "lost ALARM:1" in emu.events                   # raised, and never reached the host
+    assert str(stop).startswith(f"{path}:6: GRBL is in alarm (its status report says Alarm; "
+                                "the ALARM line itself was not seen")
+    wire = bytes(emu.received).replace(b"?", b"")
+    assert wire == b"$I\n" + b"".join(x.encode() + b"\n" for x in expected(lines, "grbl")) \
+        + b"!\x18"                                        # hold, then the reset; nothing more
+    st = jr.read(path.with_name("job.nc.journal"))
+    assert st.records[-1]["kind"] == "stop" and "ALARM line itself was not seen" in st.stop_reason
+    assert not st.finished and st.complete < len(lines)
+    with pytest.raises(StiacciatoError, match=r"stopped on a GRBL alarm whose ALARM line was "
+                       r"not seen.*--home.*--rehomed"):
+        run(grbl(speed=50.0), path, "grbl", resume=True)
+    res, stop = run(grbl(speed=50.0), path, "grbl", resume=True, rehomed=True)
+    assert stop is None and res.completed

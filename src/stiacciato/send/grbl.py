@@ -108,6 +108,10 @@ SYNC_S = 1.0
 # (a brown-out, a spindle's noise, a watchdog), which counts the machine position from 0 where
 # the tool stands. A resume from the journal (`--resume`) would cut offset by that much.
 RESTARTED_MID_JOB = "GRBL restarted in the middle of the job"
+# The stop's reason when a status report says Alarm with no `ALARM:N` line seen (lost or garbled
+# on the wire): GRBL in alarm runs nothing more, and its code, so whether the position was kept
+# (ALARM:1 and 3 lose it), cannot be told. bCNC and UGS act on the report's state too.
+ALARM_UNSEEN = "the ALARM line itself was not seen"
 POS_TOL_MM = 0.02         # reported vs programmed position: about a step, far less than a stop
 
 
@@ -540,6 +544,11 @@ class GrblStreamer(Streamer):
                 self._emit()
                 continue
             st = self._take_status(msg)
+            if st is not None and st.state.startswith("Alarm"):
+                raise _Stop(f"GRBL is in alarm (its status report says {st.state}; "
+                            f"{ALARM_UNSEEN}, lost or garbled on the wire, so its code and "
+                            "whether the machine's position was kept cannot be told)",
+                            self._acked_line, kind="alarm")
             if st is not None:
                 status_n = rx_n
                 if not check:

@@ -20,7 +20,7 @@ from .. import profiles as _profiles
 from ..errors import StiacciatoError
 from . import gcode, journal as _journal, resume as _resume
 from .common import Cancel, Controls, PauseFn, ProgressFn, SendResult, SendStopped
-from .grbl import RESTARTED_MID_JOB, GrblStreamer
+from .grbl import ALARM_UNSEEN, RESTARTED_MID_JOB, GrblStreamer
 from .link import Link, open_link, parse_sim, serial_defaults
 from .marlin import MarlinStreamer
 
@@ -145,6 +145,9 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
             if lost:          # a hard limit or a reset in motion: steps may be lost
                 why = (f"the job stopped on GRBL ALARM:{lost.group(1)}, after which the "
                        "machine's position is likely lost")
+            elif ALARM_UNSEEN in (state.stop_reason or ""):   # its code, maybe 1 or 3, unknown
+                why = ("the job stopped on a GRBL alarm whose ALARM line was not seen, so "
+                       "whether the machine's position was kept cannot be told")
             elif RESTARTED_MID_JOB in (state.stop_reason or ""):   # counted from 0 again
                 why = ("the job stopped when GRBL restarted in the middle of it, after which "
                        "the machine counts its position from where the tool stood")

@@ -36,6 +36,7 @@ OPTIONS: dict[str, tuple[tuple[str, ...], str]] = {
     "vanish_after": (_BOTH, "count"),
     "nul_before_ok": (_BOTH, "count"),
     "alarm_after": (("grbl",), "count"),
+    "alarm_lost": (("grbl",), "flag"),
     "stale_status_ack": (("grbl",), "count"),
     "always_garble_n": (("marlin",), "count"),
     "lcd_cancel_after": (("marlin",), "count"),

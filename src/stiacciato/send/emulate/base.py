@@ -32,6 +32,9 @@ class Faults:
     reset_after: int | None = None        # the controller resets after acknowledging that many lines
     vanish_after: int | None = None       # the port disappears after acknowledging that many lines
     alarm_after: int | None = None        # GRBL: hard-limit ALARM:1 after that many lines
+    # GRBL: its `ALARM:N` lines never reach the host (lost or garbled on the wire); the state in
+    # its status reports still says Alarm
+    alarm_lost: bool = False
     always_garble_n: int | None = None    # Marlin: every copy of line N<n> arrives corrupted
     # GRBL: the k-th `ok` comes right after a status report taken before that line was parsed
     # (a `?` answered just ahead of the line): a report that is stale on arrival

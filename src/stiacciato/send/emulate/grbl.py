@@ -158,6 +158,12 @@ class GrblEmulator(Emulator):
             self.state = "Alarm"
             self.emit("[MSG:'$H'|'$X' to unlock]")
 
+    def emit(self, text: str) -> None:
+        if self.faults.alarm_lost and text.startswith("ALARM:"):
+            self.events.append(f"lost {text}")     # raised, and lost on the wire
+            return
+        super().emit(text)
+
     @property
     def wco(self) -> list[float]:
         """The work coordinate offset in use: work = machine - wco."""
