@@ -237,6 +237,18 @@ class _LosesOks(MarlinEmulator):
         super().emit(text)
 
 
+def _run_or_give_up(emu, path, options):
+    """A run that used to wait for ever: one still going after 20 s is cancelled ("stalled")
+    rather than hang the suite."""
+    cancel = Cancel()
+    guard = threading.Timer(20.0, cancel.cancel, ("stalled",))
+    guard.start()
+    try:
+        return run(emu, path, "marlin", cancel=cancel, options=options)
+    finally:
+        guard.cancel()
+
+
 @pytest.mark.parametrize("temps_on_ok", [True, False])
 def test_an_ok_lost_on_the_wire_does_not_stall_the_job(tmp_path, temps_on_ok):
     # The printer ran the line; only its `ok` was lost. The numbered M105 after the silence
@@ -245,14 +257,7 @@ def test_an_ok_lost_on_the_wire_does_not_stall_the_job(tmp_path, temps_on_ok):
     lines = printer_lines(300)
     emu = _LosesOks({150, 200}, temps_on_ok=temps_on_ok)
     emu.start()
-    cancel = Cancel()
-    guard = threading.Timer(20.0, cancel.cancel, ("stalled",))   # it used to wait for ever
-    guard.start()
-    try:
-        res, stop = run(emu, write(tmp_path, lines, "p.gcode"), "marlin", cancel=cancel,
-                        options={"timeout_s": 0.3})
-    finally:
-        guard.cancel()
+    res, stop = _run_or_give_up(emu, write(tmp_path, lines, "p.gcode"), {"timeout_s": 0.3})
     assert stop is None, stop
     assert res.completed and res.lines_acked == 300
     assert [c for c in _file_cmds(emu) if c != "M105"] == expected(lines, "marlin")
@@ -482,3 +487,24 @@ def test_a_nul_byte_before_an_ok_is_line_noise_not_a_lost_ok(tmp_path):
     assert bytes(emu.received) == b"N0 M110 N0*125\n" + b"".join(
         marlin_frame(i, t) for i, t in enumerate(expected(lines, "marlin"), 1))
     assert not res.warnings
+
+
+def test_wait_with_a_line_in_flight_probes_for_the_lost_ok_at_once(tmp_path):
+    # N99's `ok` is lost on the wire (ok 1 is our M110's). Marlin with NO_TIMEOUTS then says
+    # `wait`: its queue is empty, it has nothing to do, while the sender still has N99 in
+    # flight. That is the lost ok, as OctoPrint reads it (supportWait): the numbered M105 goes
+    # out at once, its `ok T:…` credits N99, and the job goes on; nothing is sent twice. It
+    # used to be logged and the job sat out the silence timeout (10 s; here 600, so only the
+    # `wait` can recover it before the guard cancels).
+    lines = printer_lines(200)
+    emu = marlin(wait_s=0.2, faults=Faults(drop_ok=100))
+    res, stop = _run_or_give_up(emu, write(tmp_path, lines, "p.gcode"), {"timeout_s": 600.0})
+    assert stop is None, stop
+    cmds = expected(lines, "marlin")
+    assert bytes(emu.received) == (
+        b"N0 M110 N0*125\n" + b"".join(marlin_frame(i, t) for i, t in enumerate(cmds[:99], 1))
+        + marlin_frame(100, "M105")
+        + b"".join(marlin_frame(i, t) for i, t in enumerate(cmds[99:], 101)))
+    assert res.completed and res.lines_acked == 200
+    assert any("'wait'" in w and "sent N100 M105" in w for w in res.warnings), res.warnings
+    assert jr.read(res.journal).finished

@@ -138,7 +138,7 @@ class MarlinStreamer(Streamer):
             if msg.strip() == "start":
                 greeted = True
                 self.rebooted = True            # the board (re)started: its position is gone
-            if greeted:
+            if greeted and msg.strip() != "wait":     # NO_TIMEOUTS' idle line: not chatter
                 quiet_until = time.monotonic() + 0.2   # let the boot chatter finish
         frame = marlin_frame(0, "M110 N0")
         for attempt in range(3):
@@ -275,10 +275,7 @@ class MarlinStreamer(Streamer):
                         continue
                     # A line may have been lost on the wire: a numbered M105 makes the firmware
                     # either answer (it was just slow) or ask for the line it missed.
-                    ka = self._number(_PROBE)
-                    self.warn(f"no answer for {self.timeout:g} s; sent N{ka.n} M105")
-                    self._send(ka)
-                    inflight.append(ka)
+                    self._probe(inflight, f"no answer for {self.timeout:g} s")
                     deadline = now + self.timeout
                 continue
             low = msg.lower()
@@ -400,6 +397,17 @@ class MarlinStreamer(Streamer):
                     raise _Stop(why, self._acked_line, kind="cancel")
                 deadline = time.monotonic() + self.timeout        # the wait was not a stall
                 continue
+            if low == "wait":
+                # Marlin's NO_TIMEOUTS: its queue stands empty, nothing to do, so a line still
+                # in flight was lost on the wire or its ok was (OctoPrint's supportWait reads it
+                # so). The silence's probe goes at once: a Resend if the line was lost, its ok
+                # credited if the ok was, an extra M105 answered if the `wait` crossed the line
+                # on the wire. Never a second probe, nor the line again.
+                if inflight and resend_at is None and not any(s.line is _PROBE for s in inflight):
+                    self._probe(inflight, f"'wait' from the printer (its queue empty) with "
+                                f"N{inflight[0].n} unanswered")
+                    deadline = now + self.timeout
+                continue
             if "busy" in low:
                 deadline = max(deadline, now + self.timeout)   # alive, just working
                 continue
@@ -432,6 +440,14 @@ class MarlinStreamer(Streamer):
                           "itself, once an M400 has let the moves before it run; "
                           "resume from here, not from the printer")
             self.messages.append(msg)
+
+    def _probe(self, inflight: deque[_Sent], why: str) -> None:
+        """A numbered M105 behind what is in flight: the firmware answers it (an ok lost before
+        it is then credited) or asks for the line it missed."""
+        ka = self._number(_PROBE)
+        self.warn(f"{why}; sent N{ka.n} M105")
+        self._send(ka)
+        inflight.append(ka)
 
     def _safe_complete(self, acked_motion: deque[int], s: _Sent) -> int:
         """An ok means "planned": the last PLANNER_BLOCKS moves may not have run yet."""

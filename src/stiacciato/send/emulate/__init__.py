@@ -35,6 +35,8 @@ OPTIONS: dict[str, tuple[tuple[str, ...], str]] = {
     "reset_after": (_BOTH, "count"),
     "vanish_after": (_BOTH, "count"),
     "nul_before_ok": (_BOTH, "count"),
+    "drop_ok": (_BOTH, "count"),
+    "wait_s": (("marlin",), "seconds"),    # Marlin's NO_TIMEOUTS: `wait` when idle that long
     "alarm_after": (("grbl",), "count"),
     "alarm_lost": (("grbl",), "flag"),
     "stale_status_ack": (("grbl",), "count"),

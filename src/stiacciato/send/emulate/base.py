@@ -47,6 +47,7 @@ class Faults:
     # the n-th `ok` sent arrives with a NUL byte ahead of it, as boards on a Pi's GPIO UART and
     # some USB adapters send them (OctoPrint #1770, Prusa-Firmware #2686)
     nul_before_ok: int | None = None
+    drop_ok: int | None = None            # the n-th `ok` sent is lost on the wire (the line ran)
 
 
 class Emulator:
@@ -76,7 +77,7 @@ class Emulator:
         self._tx_clock = 0.0
         self._tx_pending = b""
         self._line_count = 0       # lines (by newline) received, for fault triggers
-        self._oks = 0              # `ok`s sent, for nul_before_ok
+        self._oks = 0              # `ok`s sent, for nul_before_ok and drop_ok
         self._in_line: list[int] = []
 
     # -- lifecycle -------------------------------------------------------------------------
@@ -127,6 +128,8 @@ class Emulator:
         data = text.encode("ascii") + self.eol
         if text.startswith("ok"):
             self._oks += 1
+            if self._oks == self.faults.drop_ok:
+                return
             if self._oks == self.faults.nul_before_ok:
                 data = b"\x00" + data
         now = time.monotonic()

@@ -9,6 +9,8 @@ display or EMERGENCY_PARSER (`resume_continue=False`) has no M0/M1 at all: gcode
 them only `#if HAS_RESUME_CONTINUE`, so they are `echo:Unknown command: "M0"` and an `ok`.
 With HOST_ACTION_COMMANDS the display's Stop print and Pause print of a host's print are only
 `//action:cancel` and `//action:pause` (later `//action:resume`): stopping is the host's job.
+With NO_TIMEOUTS (`wait_s`) it prints `wait` whenever its queue has stood empty that long since
+the last line or `wait` (queue.cpp), in wall-clock time: it is the host's idle signal, not motion.
 """
 
 from __future__ import annotations
@@ -46,7 +48,8 @@ class MarlinEmulator(Emulator):
     def __init__(self, *, speed: float = 1.0, bufsize: int = 4, keepalive_s: float = 2.0,
                  heat_rate_c_s: float = 2.0, baud: int | None = None, latency_s: float = 0.0,
                  faults: Faults | None = None, reset_on_open: bool = True,
-                 home_s: float = 3.0, resume_continue: bool = True) -> None:
+                 home_s: float = 3.0, resume_continue: bool = True,
+                 wait_s: float | None = None) -> None:
         super().__init__(baud=baud, latency_s=latency_s, faults=faults, reset_on_open=reset_on_open)
         self.speed = speed
         self.bufsize = bufsize
@@ -54,6 +57,7 @@ class MarlinEmulator(Emulator):
         self.heat_rate = heat_rate_c_s * speed
         self.home_time = home_s / speed
         self.resume_continue = resume_continue   # HAS_RESUME_CONTINUE: M0/M1 exist
+        self.wait_s = wait_s or None             # NO_TIMEOUTS (off by default, as in Marlin)
         self.log: list[str] = []                 # accepted commands, in order
         self.executed: list[str] = []            # commands finished, in order
         self.executed_n: list[int | None] = []
@@ -84,6 +88,7 @@ class MarlinEmulator(Emulator):
         self.relative = False
         self._buf = bytearray()
         self._heat_clock = time.monotonic()
+        self._idle_from = time.monotonic()      # the last line received, or the last `wait`
 
     def power_on(self) -> None:
         self._reset_state()
@@ -97,6 +102,7 @@ class MarlinEmulator(Emulator):
         if b in (0x0A, 0x0D):
             raw = self._buf.decode("ascii", errors="replace").strip()
             self._buf = bytearray()
+            self._idle_from = time.monotonic()
             if raw:
                 self._receive(raw)
             return
@@ -201,6 +207,11 @@ class MarlinEmulator(Emulator):
             return self.busy_until
         if self.wait_user:
             return self.next_keepalive
+        if self.wait_s is not None and not self.queue and not self._buf:
+            if now >= self._idle_from + self.wait_s:
+                self._idle_from = now
+                self.emit("wait")
+            return self._idle_from + self.wait_s
         return None
 
     def _waiting(self) -> bool:
