@@ -522,3 +522,24 @@ def test_an_alarm_whose_alarm_line_was_lost_stops_on_the_status_report(tmp_path)
         run(grbl(speed=50.0), path, "grbl", resume=True)
     res, stop = run(grbl(speed=50.0), path, "grbl", resume=True, rehomed=True)
     assert stop is None and res.completed
+
+
+def test_error_9_after_an_alarm_whose_line_was_lost_is_that_alarm(tmp_path):
+    # A hard limit in mid-job with `ALARM:1` lost on the wire: the lines still in GRBL's buffer
+    # come back as error:9 (locked out in alarm) before any status report says Alarm. Stopped
+    # as an error, the job resumed without re-homing, at a position the limit had lost.
+    lines = cnc_lines(400)
+    path = write(tmp_path, lines)
+    emu = grbl(speed=50.0, faults=Faults(alarm_after=150, alarm_lost=True))
+    res, stop = run(emu, path, "grbl")
+    assert stop is not None and "lost ALARM:1" in emu.events
+    assert stop.line == 150 and emu.errors[0] == (expected(lines, "grbl")[149], 9)
+    assert str(stop).startswith(f"{path}:150: GRBL error:9 (G-code commands are locked out "
+                                "during alarm or jog state.) on 'G1X5.40Y2.6': GRBL is in "
+                                "alarm and the ALARM line itself was not seen")
+    st = jr.read(path.with_name("job.nc.journal"))
+    assert st.records[-1]["kind"] == "stop" and st.stop_line == 150
+    _truthful(emu, lines, st.complete)
+    with pytest.raises(StiacciatoError, match=r"stopped on a GRBL alarm whose ALARM line was "
+                       r"not seen.*--rehomed"):
+        run(grbl(speed=50.0), path, "grbl", resume=True)

@@ -112,6 +112,8 @@ RESTARTED_MID_JOB = "GRBL restarted in the middle of the job"
 # on the wire): GRBL in alarm runs nothing more, and its code, so whether the position was kept
 # (ALARM:1 and 3 lose it), cannot be told. bCNC and UGS act on the report's state too.
 ALARM_UNSEEN = "the ALARM line itself was not seen"
+_UNSEEN_WHY = (f"{ALARM_UNSEEN}, lost or garbled on the wire, so its code and whether the "
+               "machine's position was kept cannot be told")
 POS_TOL_MM = 0.02         # reported vs programmed position: about a step, far less than a stop
 
 
@@ -415,6 +417,7 @@ class GrblStreamer(Streamer):
         held_at = -1                                 # item index of the pause already handled
         pauses = self.program.pauses
         pause_pos = _positions_at(items, pauses)     # where the program stands at each pause
+        jogs = any(ln.text.startswith("$J=") for ln in items)   # error:9 is GRBL in a jog too
         self.acked = self.sent = 0
         for ln in items:
             if len(ln.text) + 1 > min(LINE_BUFFER, self.rx_buffer):
@@ -509,8 +512,13 @@ class GrblStreamer(Streamer):
                 if msg.startswith("error:"):
                     code = code_of(msg)
                     where = ln.number or None
-                    raise _Stop(f"GRBL error:{code} ({error_text(code)}) on '{ln.text}'",
-                                where, kind="error")
+                    why = f"GRBL error:{code} ({error_text(code)}) on '{ln.text}'"
+                    if code == 9 and not jogs:
+                        # locked out in alarm (or a jog, and the file has none): an alarm whose
+                        # line was lost; the lines GRBL still held say so before any report
+                        raise _Stop(f"{why}: GRBL is in alarm and {_UNSEEN_WHY}", where,
+                                    kind="alarm")
+                    raise _Stop(why, where, kind="error")
                 if ln.number:
                     self.acked += 1
                 last_ack_t = now
@@ -546,9 +554,7 @@ class GrblStreamer(Streamer):
             st = self._take_status(msg)
             if st is not None and st.state.startswith("Alarm"):
                 raise _Stop(f"GRBL is in alarm (its status report says {st.state}; "
-                            f"{ALARM_UNSEEN}, lost or garbled on the wire, so its code and "
-                            "whether the machine's position was kept cannot be told)",
-                            self._acked_line, kind="alarm")
+                            f"{_UNSEEN_WHY})", self._acked_line, kind="alarm")
             if st is not None:
                 status_n = rx_n
                 if not check:
