@@ -496,8 +496,10 @@ def test_wait_with_a_line_in_flight_probes_for_the_lost_ok_at_once(tmp_path):
     # out at once, its `ok T:…` credits N99, and the job goes on; nothing is sent twice. It
     # used to be logged and the job sat out the silence timeout (10 s; here 600, so only the
     # `wait` can recover it before the guard cancels).
+    # 1 s as Marlin's own example (NO_TIMEOUTS 1000): a host stalled longer between an ok and
+    # its next line (a loaded CI machine) would meet a stray `wait` and add a harmless M105
     lines = printer_lines(200)
-    emu = marlin(wait_s=0.2, faults=Faults(drop_ok=100))
+    emu = marlin(wait_s=1.0, faults=Faults(drop_ok=100))
     res, stop = _run_or_give_up(emu, write(tmp_path, lines, "p.gcode"), {"timeout_s": 600.0})
     assert stop is None, stop
     cmds = expected(lines, "marlin")
