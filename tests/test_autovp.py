@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import cv2
@@ -82,6 +83,56 @@ def test_no_converging_lines_is_refused(kind, lines):
         img = np.full((480, 640, 3), 128, np.uint8)
     with pytest.raises(StiacciatoError, match="no vanishing point"):
         autovp.detect(img, lines=lines)
+
+
+def planks(seed=1, count=30, size=(640, 480)) -> np.ndarray:
+    """Chance with long lines: 30 planks (rotated rectangles 40-200 px long, 25-60 px wide, of
+    random tone, direction and place) on blurred noise; no two of their edges aim anywhere."""
+    w, h = size
+    rng = np.random.default_rng(seed)
+    img = cv2.GaussianBlur((rng.random((h, w)) * 255).astype(np.float32), (0, 0), 2.0)
+    img = cv2.normalize(img, None, 60, 190, cv2.NORM_MINMAX)
+    for _ in range(count):
+        c, a, length = rng.uniform([0, 0], [w, h]), rng.uniform(0, 180), rng.uniform(40, 200)
+        box = cv2.boxPoints(((float(c[0]), float(c[1])), (float(length), rng.uniform(25, 60)),
+                             float(a)))
+        cv2.fillPoly(img, [np.round(box * 16).astype(np.int32)], float(rng.uniform(0, 255)),
+                     cv2.LINE_AA, 4)
+    return img.astype(np.uint8)
+
+
+@pytest.mark.parametrize("lines", autovp.LONG_TESTED)
+def test_long_segments_that_chance_explains_are_refused(lines):
+    """FLD and EDLines find long segments wherever there are long edges; five of them meeting a
+    V by chance are no evidence (they answered the School of Athens 919 px off at NFA 174, and
+    these planks at NFA 350 / 80 with 6 / 8 long inliers): the long ones must pass the test too."""
+    img = planks()
+    best = autovp.detect(img, lines=lines, max_nfa=float("inf"))    # the candidate, unrefused
+    assert best.nfa > 1.0
+    with pytest.raises(StiacciatoError, match=r"its \d+ long ones too, among the \d+ long"):
+        autovp.detect(img, lines=lines)
+
+
+@pytest.mark.parametrize("lines", autovp.LONG_TESTED)
+def test_school_of_athens_is_refused_by_fld_and_edlines(lines):
+    """The review's case: both answered Raphael's fresco at confidence 0, 919 / 1137 px from the
+    hand-drawn V (984, 777); LSD refuses it."""
+    path = SHARED / "paintings" / "raphael-school-of-athens.jpg"
+    if not path.is_file():
+        pytest.skip(f"{path} not present (the paintings live outside the repository)")
+    with pytest.raises(StiacciatoError, match="long ones too"):
+        autovp.detect(cv2.imread(str(path)), lines=lines)
+
+
+def test_long_tail_is_the_exact_poisson_binomial_tail():
+    """Equal chances make it the binomial tail; a dozen of 200 is far from a normal tail."""
+    length, tol = np.full(200, 40.0), np.full(200, 1.5)
+    p = 2.0 / np.pi * np.arcsin(1.5 / 20.0)
+    for k in (0, 1, 12, 40):
+        mask = np.arange(200) < k
+        want = 1.0 if k == 0 else float(np.sum([math.comb(200, j) * p ** j * (1 - p) ** (200 - j)
+                                                for j in range(k, 201)]))
+        assert 10.0 ** autovp._log10_tail(mask, tol, length) == pytest.approx(want, rel=1e-9)
 
 
 def test_unknown_line_detector_is_a_programming_error():

@@ -26,8 +26,15 @@ Method, in the order it runs:
 5. Refusal, not a guess, when the inliers are not the picture of converging lines: too few
    distinct directions through V (a grid of parallel lines gives two), or a count of distinct
    lines that chance alone explains (an a-contrario test: how many hypotheses would gather as
-   many lines from segments of random direction) with fewer than five long (4 % of the
-   diagonal) segments among them.
+   many lines from segments of random direction) with too little among its long (4 % of the
+   diagonal) segments to stand without the short ones. LSD cuts a photograph's long edges into
+   many short pieces whose number drowns the test, so for LSD five long inliers suffice (York
+   Urban's P1020819 and P1040795, 0.4 and 6 px off, are answered only so). FLD and EDLines merge
+   or chain those pieces into long segments, which the test weighs as it should (it answers
+   both photographs), but they find hundreds of long segments on a painting, among which five
+   converge by chance (the School of Athens, 919 px off at NFA 174): for them (`LONG_TESTED`)
+   the long inliers must pass the same test on their own, counted among the long segments
+   (`_log10_tail`, exact: a dozen long inliers is no sum for a normal tail).
 """
 
 from __future__ import annotations
@@ -49,6 +56,7 @@ from .overview import MAX_SIDE
 
 WORK_SIDE = 1600          # longest side the detector works at (pixels)
 LINE_DETECTORS = ("lsd", "fld", "edlines")
+LONG_TESTED = ("fld", "edlines")   # their long inliers face the a-contrario test alone (step 5)
 ANNEAL = (2.0, 1.0, 0.5)    # the final refit's windows, in units of refine_deg (wide to narrow)
 DRAW_SIDE = MAX_SIDE      # vp.png's longest side at most (pixels), as overview.png's
 DISAGREE_PX = 10.0        # build warns when annotated and detected V differ by more (pixels)
@@ -287,6 +295,27 @@ def _log10_chance(mask: np.ndarray, tol: np.ndarray, length: np.ndarray) -> floa
     return float(norm.logsf(z) / math.log(10.0))
 
 
+def _log10_tail(mask: np.ndarray, tol: np.ndarray, length: np.ndarray) -> float:
+    """log10 of the chance that segments of random direction give as many inliers as `mask`.
+
+    Segment i agrees with a given V with probability p_i (as in `_log10_chance`); the number
+    that agree is Poisson-binomial, whose upper tail P(count >= k) is computed exactly by
+    convolution, one segment at a time, the states k and over merged into one.
+    """
+    k = int(mask.sum())
+    if k == 0:
+        return 0.0
+    p = 2.0 / np.pi * np.arcsin(np.clip(tol / (0.5 * length), 0.0, 1.0))
+    dist = np.zeros(k + 1)                  # P(count = 0 .. k-1), then P(count >= k)
+    dist[0] = 1.0
+    for q in p:
+        top = dist[k] + dist[k - 1] * q
+        dist[1:k] = dist[1:k] * (1.0 - q) + dist[:k - 1] * q
+        dist[0] *= 1.0 - q
+        dist[k] = top
+    return math.log10(max(float(dist[k]), 1e-300))
+
+
 # ---------------------------------------------------------------------------------------------
 # the detector
 
@@ -416,7 +445,8 @@ def detect(
     and `ambiguous` are the final angular refit's (`_angular_refit`; 0 skips it). The candidate
     stands if it has `min_directions` distinct lines and either passes the a-contrario test
     (`max_nfa`) or gathers `min_long` segments at least `long_share` of the diagonal long (a
-    photograph's many short segments can drown the test; blurred noise has no long ones).
+    photograph's many short segments can drown the test; blurred noise has no long ones) which,
+    for the finders in `LONG_TESTED`, pass the test on their own (module docstring, step 5).
     `lines` picks the segment detector (`LINE_DETECTORS`); `file` names the picture in a refusal.
     """
     t0 = time.perf_counter()
@@ -454,7 +484,8 @@ def detect(
             vps[best] = ref
     v = vps[best][:2] / vps[best][2]
     inl = int(mask.sum())
-    long_inl = int(np.sum(length[mask] * f >= long_share * math.hypot(h, w)))
+    is_long = length * f >= long_share * math.hypot(h, w)
+    long_inl = int(np.sum(mask & is_long))
 
     point = (v * f + centre) / scale                            # in the input's pixels
 
@@ -462,11 +493,17 @@ def detect(
     dirs = _directions(seg[mask], v, 1.0) if inl else 0
     log_nfa = math.log10(hypotheses) + _log10_chance(mask, tol, length)
     nfa = 10.0 ** max(log_nfa, -300.0)
+    escape, alone = long_inl >= min_long, ""
+    if nfa > max_nfa and escape and lines in LONG_TESTED:
+        long_nfa = hypotheses * 10.0 ** _log10_tail(mask[is_long], tol[is_long], length[is_long])
+        escape = long_nfa <= max_nfa
+        alone = (f", its {long_inl} long ones too, among the {int(is_long.sum())} long segments "
+                 f"(NFA {long_nfa:.2g})")
     seconds = time.perf_counter() - t0
-    if dirs < min_directions or (nfa > max_nfa and long_inl < min_long):
+    if dirs < min_directions or (nfa > max_nfa and not escape):
         why = (f"only {dirs} distinct lines meet there (parallel families give two or three)"
                if dirs < min_directions else
-               f"segments of random direction would gather as many (NFA {nfa:.2g})")
+               f"segments of random direction would gather as many (NFA {nfa:.2g}){alone}")
         raise StiacciatoError(
             f"no vanishing point found with confidence: the best candidate ({point[0]:.1f}, "
             f"{point[1]:.1f}) "
