@@ -101,11 +101,12 @@ def planks(seed=1, count=30, size=(640, 480)) -> np.ndarray:
     return img.astype(np.uint8)
 
 
-@pytest.mark.parametrize("lines", autovp.LONG_TESTED)
+@pytest.mark.parametrize("lines", autovp.LINE_DETECTORS)
 def test_long_segments_that_chance_explains_are_refused(lines):
     """FLD and EDLines find long segments wherever there are long edges; five of them meeting a
     V by chance are no evidence (they answered the School of Athens 919 px off at NFA 174, and
-    these planks at NFA 350 / 80 with 6 / 8 long inliers): the long ones must pass the test too."""
+    these planks at NFA 350 / 80 with 6 / 8 long inliers, LSD at NFA 17): the long ones must
+    pass the test too."""
     img = planks()
     best = autovp.detect(img, lines=lines, max_nfa=float("inf"))    # the candidate, unrefused
     assert best.nfa > 1.0
@@ -113,14 +114,14 @@ def test_long_segments_that_chance_explains_are_refused(lines):
         autovp.detect(img, lines=lines)
 
 
-@pytest.mark.parametrize("lines", autovp.LONG_TESTED)
-def test_school_of_athens_is_refused_by_fld_and_edlines(lines):
-    """The review's case: both answered Raphael's fresco at confidence 0, 919 / 1137 px from the
-    hand-drawn V (984, 777); LSD refuses it."""
+@pytest.mark.parametrize("lines", autovp.LINE_DETECTORS)
+def test_school_of_athens_is_refused(lines):
+    """The review's case: FLD and EDLines answered Raphael's fresco at confidence 0, 919 / 1137
+    px from the hand-drawn V (984, 777), through five long inliers that chance explains."""
     path = SHARED / "paintings" / "raphael-school-of-athens.jpg"
     if not path.is_file():
         pytest.skip(f"{path} not present (the paintings live outside the repository)")
-    with pytest.raises(StiacciatoError, match="long ones too"):
+    with pytest.raises(StiacciatoError, match="no vanishing point found with confidence"):
         autovp.detect(cv2.imread(str(path)), lines=lines)
 
 
@@ -178,17 +179,28 @@ def test_york_sample_image():
     assert np.min(np.hypot(*(gt - found.point).T)) < 10
 
 
-@pytest.mark.parametrize("name", ["P1020819", "P1040795", "P1080015", "P1080056"])
+@pytest.mark.parametrize("name", ["P1020819", "P1040795"])
 def test_york_photographs_are_answered(name):
     """Photographs whose many short segments drown the a-contrario test: their long converging
-    segments carry the answer (these four were refused before the long-segment rule)."""
+    segments, which pass the test on their own, carry the answer (refused before that rule)."""
     data = SHARED / "vp-benchmark"
     if not (data / "ground-truth.json").is_file():
         pytest.skip(f"{data} not present (the York Urban sample lives outside the repository)")
     truth = json.loads((data / "ground-truth.json").read_text())["images"][name]
     found = autovp.detect(cv2.imread(str(data / f"{name}.jpg")))
     gt = np.asarray(truth["in_frame_vps"])
-    assert np.min(np.hypot(*(gt - found.point).T)) < 25
+    assert np.min(np.hypot(*(gt - found.point).T)) < 7
+
+
+@pytest.mark.parametrize("name, was_px", [("P1080015", 21.4), ("P1080056", 15.2)])
+def test_york_photographs_whose_long_segments_chance_explains_are_refused(name, was_px):
+    """Five long inliers used to answer these too, `was_px` from the truth: their long ones do
+    not pass the test alone (NFA 66 and 733 among the long segments), so they are a guess."""
+    data = SHARED / "vp-benchmark"
+    if not (data / "ground-truth.json").is_file():
+        pytest.skip(f"{data} not present (the York Urban sample lives outside the repository)")
+    with pytest.raises(StiacciatoError, match=r"its \d+ long ones too, among the \d+ long"):
+        autovp.detect(cv2.imread(str(data / f"{name}.jpg")))
 
 
 def test_stiacciato_vp_refusal_names_the_picture(tmp_path):

@@ -26,15 +26,13 @@ Method, in the order it runs:
 5. Refusal, not a guess, when the inliers are not the picture of converging lines: too few
    distinct directions through V (a grid of parallel lines gives two), or a count of distinct
    lines that chance alone explains (an a-contrario test: how many hypotheses would gather as
-   many lines from segments of random direction) with too little among its long (4 % of the
-   diagonal) segments to stand without the short ones. LSD cuts a photograph's long edges into
-   many short pieces whose number drowns the test, so for LSD five long inliers suffice (York
-   Urban's P1020819 and P1040795, 0.4 and 6 px off, are answered only so). FLD and EDLines merge
-   or chain those pieces into long segments, which the test weighs as it should (it answers
-   both photographs), but they find hundreds of long segments on a painting, among which five
-   converge by chance (the School of Athens, 919 px off at NFA 174): for them (`LONG_TESTED`)
-   the long inliers must pass the same test on their own, counted among the long segments
-   (`_log10_tail`, exact: a dozen long inliers is no sum for a normal tail).
+   many lines from segments of random direction) whose long (4 % of the diagonal) inliers do
+   not pass the same test on their own, counted among the picture's long segments
+   (`_log10_tail`, exact: a dozen long inliers is no sum for a normal tail). LSD cuts a
+   photograph's long edges into many short pieces whose number drowns the test (York Urban's
+   P1020819 and P1040795, 0.4 and 6 px off, are answered only through their long ones); a bare
+   count of five long inliers, the rule until then, let chance through on paintings, which have
+   hundreds of long segments (FLD: the School of Athens, 919 px off at NFA 174).
 """
 
 from __future__ import annotations
@@ -56,7 +54,6 @@ from .overview import MAX_SIDE
 
 WORK_SIDE = 1600          # longest side the detector works at (pixels)
 LINE_DETECTORS = ("lsd", "fld", "edlines")
-LONG_TESTED = ("fld", "edlines")   # their long inliers face the a-contrario test alone (step 5)
 ANNEAL = (2.0, 1.0, 0.5)    # the final refit's windows, in units of refine_deg (wide to narrow)
 DRAW_SIDE = MAX_SIDE      # vp.png's longest side at most (pixels), as overview.png's
 DISAGREE_PX = 10.0        # build warns when annotated and detected V differ by more (pixels)
@@ -445,8 +442,8 @@ def detect(
     and `ambiguous` are the final angular refit's (`_angular_refit`; 0 skips it). The candidate
     stands if it has `min_directions` distinct lines and either passes the a-contrario test
     (`max_nfa`) or gathers `min_long` segments at least `long_share` of the diagonal long (a
-    photograph's many short segments can drown the test; blurred noise has no long ones) which,
-    for the finders in `LONG_TESTED`, pass the test on their own (module docstring, step 5).
+    photograph's many short segments can drown the test; blurred noise has no long ones) which
+    pass the test on their own (module docstring, step 5).
     `lines` picks the segment detector (`LINE_DETECTORS`); `file` names the picture in a refusal.
     """
     t0 = time.perf_counter()
@@ -494,7 +491,7 @@ def detect(
     log_nfa = math.log10(hypotheses) + _log10_chance(mask, tol, length)
     nfa = 10.0 ** max(log_nfa, -300.0)
     escape, alone = long_inl >= min_long, ""
-    if nfa > max_nfa and escape and lines in LONG_TESTED:
+    if nfa > max_nfa and escape:
         long_nfa = hypotheses * 10.0 ** _log10_tail(mask[is_long], tol[is_long], length[is_long])
         escape = long_nfa <= max_nfa
         alone = (f", its {long_inl} long ones too, among the {int(is_long.sum())} long segments "
