@@ -130,7 +130,7 @@ def orthogonalised(image: np.ndarray, k: np.ndarray, max_off_deg: float = 3.0
 
     autovp._angular_refit = spy
     try:
-        found = autovp.detect(image)
+        found = autovp.detect(image, max_nfa=float("inf"))   # the points, refused or not
     finally:
         autovp._angular_refit = refit
     h, w = image.shape[:2]
