@@ -362,6 +362,13 @@ def test_other_code_rebuilds_everything_though_the_version_is_the_same(tmp_path,
     (pkg / "notes.txt").write_text("still not code\n")
     assert fingerprint.code_digest(pkg) == before
     fingerprint.code_digest.cache_clear()
+    # nor a shipped profile: its values are in the stages' own fingerprints (a slicer setting
+    # edited in profiles.d rebuilds the G-code alone, not the heightmap on)
+    (pkg / "profiles.d").mkdir()
+    (pkg / "profiles.d" / "mk4.ini").write_text("fill_density = 16%\n")
+    (pkg / "profiles.d" / "mk4.toml").write_text("name = 'mk4'\n")
+    assert fingerprint.code_digest(pkg) == before
+    fingerprint.code_digest.cache_clear()
     (pkg / "scene" / "planes.py").write_text("x = 2\n")
     assert fingerprint.code_digest(pkg) != before
     fingerprint.code_digest.cache_clear()

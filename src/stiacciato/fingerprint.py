@@ -17,9 +17,11 @@ PACKAGE = Path(__file__).resolve().parent
 @functools.cache
 def code_digest(root: Path = PACKAGE) -> str:
     """sha256 over the package's own source (paths and bytes): a stage built by other code is
-    not up to date, though the version number did not change (a `git pull`, a local fix)."""
+    not up to date, though the version number did not change (a `git pull`, a local fix).
+    Python files only: the shipped profiles (profiles.d) are data that each stage's fingerprint
+    already takes the values it uses of, so editing one rebuilds only what depends on them."""
     h = hashlib.sha256()
-    for f in sorted(p for p in root.rglob("*") if p.suffix in (".py", ".toml", ".ini")):
+    for f in sorted(root.rglob("*.py")):
         h.update(f.relative_to(root).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
     return h.hexdigest()
 
