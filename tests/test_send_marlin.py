@@ -493,7 +493,8 @@ def test_wait_with_a_line_in_flight_probes_for_the_lost_ok_at_once(tmp_path):
     # N99's `ok` is lost on the wire (ok 1 is our M110's). Marlin with NO_TIMEOUTS then says
     # `wait`: its queue is empty, it has nothing to do, while the sender still has N99 in
     # flight. That is the lost ok, as OctoPrint reads it (supportWait): the numbered M105 goes
-    # out at once, its `ok T:…` credits N99, and the job goes on; nothing is sent twice. It
+    # out at the second `wait` (the first may have crossed a line on the wire), its `ok T:…`
+    # credits N99, and the job goes on; nothing is sent twice. It
     # used to be logged and the job sat out the silence timeout (10 s; here 600, so only the
     # `wait` can recover it before the guard cancels).
     # 1 s as Marlin's own example (NO_TIMEOUTS 1000): a host stalled longer between an ok and
@@ -510,3 +511,17 @@ def test_wait_with_a_line_in_flight_probes_for_the_lost_ok_at_once(tmp_path):
     assert res.completed and res.lines_acked == 200
     assert any("'wait'" in w and "sent N100 M105" in w for w in res.warnings), res.warnings
     assert jr.read(res.journal).finished
+
+
+def test_the_wait_behind_a_long_command_s_ok_draws_no_probe(tmp_path):
+    # Marlin says `wait` right behind the ok of a command that outlasted NO_TIMEOUTS (here a
+    # 1.2 s dwell, no line received meanwhile): it crosses the next line on the wire, which is
+    # not lost. Probed at once, every G28, M109 or M190 of a print drew an M105 and a warning
+    # that a line was unanswered; a lost line or ok repeats the `wait`, and that is probed.
+    lines = ["G4 P1200", "G90", "G91", "G90"]
+    emu = marlin(speed=1.0, wait_s=0.5)
+    res, stop = _run_or_give_up(emu, write(tmp_path, lines, "p.gcode"), {"timeout_s": 600.0})
+    assert stop is None, stop
+    assert bytes(emu.received) == b"N0 M110 N0*125\n" + b"".join(
+        marlin_frame(i, t) for i, t in enumerate(expected(lines, "marlin"), 1))
+    assert not res.warnings, res.warnings

@@ -223,6 +223,7 @@ class MarlinStreamer(Streamer):
         ignored_n = -1                            # a pause the firmware called unknown
         host_pause: tuple[Line, int] | None = None   # its pause line and our M400's number
         lcd_paused = False                        # the display asked to pause (//action:pause)
+        waited: tuple[int, int] = (-1, 0)         # `wait`s seen with that line at the head
         deadline = time.monotonic() + self.timeout
         next_temp = time.monotonic() + self.temp_poll if self.temp_poll else float("inf")
         while True:
@@ -400,13 +401,19 @@ class MarlinStreamer(Streamer):
             if low == "wait":
                 # Marlin's NO_TIMEOUTS: its queue stands empty, nothing to do, so a line still
                 # in flight was lost on the wire or its ok was (OctoPrint's supportWait reads it
-                # so). The silence's probe goes at once: a Resend if the line was lost, its ok
-                # credited if the ok was, an extra M105 answered if the `wait` crossed the line
-                # on the wire. Never a second probe, nor the line again.
+                # so). But Marlin also says `wait` right behind the ok of any command that took
+                # longer than NO_TIMEOUTS (G28, M109, a dwell: no line came meanwhile), and
+                # that one crosses the next line on the wire. So the probe goes at the second
+                # `wait` with the same line at the head (Marlin repeats it every NO_TIMEOUTS):
+                # a Resend if the line was lost, its ok credited if the ok was. Never a second
+                # probe, nor the line again.
                 if inflight and resend_at is None and not any(s.line is _PROBE for s in inflight):
-                    self._probe(inflight, f"'wait' from the printer (its queue empty) with "
-                                f"N{inflight[0].n} unanswered")
-                    deadline = now + self.timeout
+                    head = inflight[0].n
+                    waited = (head, waited[1] + 1 if waited[0] == head else 1)
+                    if waited[1] >= 2:
+                        self._probe(inflight, f"'wait' from the printer (its queue empty) with "
+                                    f"N{head} unanswered")
+                        deadline = now + self.timeout
                 continue
             if "busy" in low:
                 deadline = max(deadline, now + self.timeout)   # alive, just working
