@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import copy
 import os
 import signal
 import threading
@@ -123,8 +122,8 @@ def test_faults_stop_cleanly_with_a_truthful_journal(tmp_path, fault, kind, repo
     # without Bf: (GRBL's default $10=1) only an Idle report says the planner is empty
     lines = cnc_lines(400)
     path = write(tmp_path, lines)
-    # a copy: the emulator spends a fault as it fires it, and each parameter set gets its own
-    emu = grbl(speed=50.0, faults=copy.copy(fault), report_buffer=report_buffer)
+    # the emulator spends a copy of the fault as it fires it: both report_buffer runs get one
+    emu = grbl(speed=50.0, faults=fault, report_buffer=report_buffer)
     t0 = time.monotonic()
     res, stop = run(emu, path, "grbl")
     assert time.monotonic() - t0 < 15

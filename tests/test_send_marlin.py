@@ -482,7 +482,9 @@ def test_a_nul_byte_before_an_ok_is_line_noise_not_a_lost_ok(tmp_path):
     # `\x00ok` hid the ok: the sender waited out its timeout and probed with a numbered M105
     lines = printer_lines(200)
     emu = marlin(faults=Faults(nul_before_ok=100))
-    res, stop = run(emu, write(tmp_path, lines, "p.gcode"), "marlin", options={"timeout_s": 0.5})
+    # 5 s of silence before the probe: a hidden ok waits that long and warns; a stalled host
+    # (a loaded machine) does not reach it by chance
+    res, stop = run(emu, write(tmp_path, lines, "p.gcode"), "marlin", options={"timeout_s": 5.0})
     assert stop is None, stop
     assert bytes(emu.received) == b"N0 M110 N0*125\n" + b"".join(
         marlin_frame(i, t) for i, t in enumerate(expected(lines, "marlin"), 1))

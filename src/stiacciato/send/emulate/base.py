@@ -18,7 +18,7 @@ import threading
 import time
 import tty
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 
 @dataclass
@@ -60,7 +60,9 @@ class Emulator:
                  faults: Faults | None = None, reset_on_open: bool = True) -> None:
         self.byte_time = 10.0 / baud if baud else 0.0  # 8N1: ten bits a byte
         self.latency_s = latency_s
-        self.faults = faults or Faults()
+        # a copy: a fault is used up when it fires, and one Faults shared by several runs (a
+        # parametrised test) must arm each of them
+        self.faults = replace(faults) if faults else Faults()
         self.reset_on_open = reset_on_open
         self.received = bytearray()           # every byte that reached the device, in order
         self.opens = 0
