@@ -491,7 +491,7 @@ def test_a_nul_byte_before_an_ok_is_line_noise_not_a_lost_ok(tmp_path):
     assert not res.warnings
 
 
-def test_wait_with_a_line_in_flight_probes_for_the_lost_ok_at_once(tmp_path):
+def test_wait_with_a_line_in_flight_probes_for_the_lost_ok_at_its_second_wait(tmp_path):
     # N99's `ok` is lost on the wire (ok 1 is our M110's). Marlin with NO_TIMEOUTS then says
     # `wait`: its queue is empty, it has nothing to do, while the sender still has N99 in
     # flight. That is the lost ok, as OctoPrint reads it (supportWait): the numbered M105 goes
@@ -499,8 +499,7 @@ def test_wait_with_a_line_in_flight_probes_for_the_lost_ok_at_once(tmp_path):
     # credits N99, and the job goes on; nothing is sent twice. It
     # used to be logged and the job sat out the silence timeout (10 s; here 600, so only the
     # `wait` can recover it before the guard cancels).
-    # 1 s as Marlin's own example (NO_TIMEOUTS 1000): a host stalled longer between an ok and
-    # its next line (a loaded CI machine) would meet a stray `wait` and add a harmless M105
+    # 1 s, Marlin's own example value (NO_TIMEOUTS 1000)
     lines = printer_lines(200)
     emu = marlin(wait_s=1.0, faults=Faults(drop_ok=100))
     res, stop = _run_or_give_up(emu, write(tmp_path, lines, "p.gcode"), {"timeout_s": 600.0})
