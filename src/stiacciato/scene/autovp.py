@@ -276,15 +276,20 @@ def _spread_score(seg: np.ndarray, cand: np.ndarray, support: np.ndarray,
     return np.sqrt(per_bin).sum(axis=1)
 
 
+def _agree_chance(tol: np.ndarray, length: np.ndarray) -> np.ndarray:
+    """p_i ~ 2 asin(tol / (L/2)) / pi: the chance that segment i (length L), of random
+    direction, agrees with a given V: high for short segments, tiny for long ones."""
+    return 2.0 / np.pi * np.arcsin(np.clip(tol / (0.5 * length), 0.0, 1.0))
+
+
 def _log10_chance(mask: np.ndarray, tol: np.ndarray, length: np.ndarray) -> float:
     """log10 of the chance that segments of random direction agree with one V as well.
 
-    Segment i (length L) agrees with a given V with probability p_i ~ 2 asin(tol / (L/2)) / pi:
-    high for short segments, tiny for long ones. The statistic is the inliers' summed surprise
-    sum(-log p_i); under the null it has mean sum(p_i w_i) and variance sum(p_i (1-p_i) w_i^2),
-    and its upper tail is taken as normal (many segments, none dominant).
+    Segment i agrees with probability p_i (`_agree_chance`). The statistic is the inliers'
+    summed surprise sum(-log p_i); under the null it has mean sum(p_i w_i) and variance
+    sum(p_i (1-p_i) w_i^2), and its upper tail is taken as normal (many segments, none dominant).
     """
-    p = np.clip(2.0 / np.pi * np.arcsin(np.clip(tol / (0.5 * length), 0.0, 1.0)), 1e-9, 1 - 1e-9)
+    p = np.clip(_agree_chance(tol, length), 1e-9, 1 - 1e-9)
     w = -np.log(p)
     mean = float(np.sum(p * w))
     sd = float(np.sqrt(np.sum(p * (1 - p) * w * w)))
@@ -295,14 +300,14 @@ def _log10_chance(mask: np.ndarray, tol: np.ndarray, length: np.ndarray) -> floa
 def _log10_tail(mask: np.ndarray, tol: np.ndarray, length: np.ndarray) -> float:
     """log10 of the chance that segments of random direction give as many inliers as `mask`.
 
-    Segment i agrees with a given V with probability p_i (as in `_log10_chance`); the number
-    that agree is Poisson-binomial, whose upper tail P(count >= k) is computed exactly by
+    Segment i agrees with a given V with probability p_i (`_agree_chance`); the number that
+    agree is Poisson-binomial, whose upper tail P(count >= k) is computed exactly by
     convolution, one segment at a time, the states k and over merged into one.
     """
     k = int(mask.sum())
     if k == 0:
         return 0.0
-    p = 2.0 / np.pi * np.arcsin(np.clip(tol / (0.5 * length), 0.0, 1.0))
+    p = _agree_chance(tol, length)
     dist = np.zeros(k + 1)                  # P(count = 0 .. k-1), then P(count >= k)
     dist[0] = 1.0
     for q in p:
