@@ -10,6 +10,8 @@ from scipy import ndimage
 from .model import Heightmap
 
 MAX_SIDE = 3000   # larger paintings are drawn scaled down; labels stay legible
+V_ARM = 6        # V's cross reaches this many line widths each way; its letter sits there
+V_FONT = 1.4     # the letter V against the labels' font
 
 # BGR colours by plane type
 COLOURS = {
@@ -90,9 +92,10 @@ def draw(image: np.ndarray, hm: Heightmap, extra: list[tuple[str, np.ndarray]] |
     if 0 <= vx < w:
         cv2.line(canvas, (vx, 0), (vx, h - 1), (0, 200, 255), max(1, thick // 2), cv2.LINE_AA)
     if 0 <= vx < w and 0 <= hy < h:
-        cv2.drawMarker(canvas, (vx, hy), (0, 0, 255), cv2.MARKER_TILTED_CROSS, 12 * thick, 2 * thick)
-        cv2.putText(canvas, "V", (vx + 6 * thick, hy - 6 * thick), cv2.FONT_HERSHEY_SIMPLEX,
-                    font * 1.4, (0, 0, 255), thick + 1, cv2.LINE_AA)
+        arm = V_ARM * thick
+        cv2.drawMarker(canvas, (vx, hy), (0, 0, 255), cv2.MARKER_TILTED_CROSS, 2 * arm, 2 * thick)
+        cv2.putText(canvas, "V", (vx + arm, hy - arm), cv2.FONT_HERSHEY_SIMPLEX,
+                    font * V_FONT, (0, 0, 255), thick + 1, cv2.LINE_AA)
     for p in hm.planes:
         # a contact off the canvas cannot be drawn, and one far off (a mistyped 1e12, built and
         # warned) is beyond the int32 cv2 draws with
@@ -139,8 +142,8 @@ def _v_box(v: tuple[float, float], scale: float, font: float, thick: int
     often lies on a figure or a back wall, and on the School of Athens the label of Plato and
     Aristotle was printed through the cross ('plato_ar×totle')."""
     vx, hy = int(round(v[0] * scale)), int(round(v[1] * scale))
-    (tw, th), _ = cv2.getTextSize("V", cv2.FONT_HERSHEY_SIMPLEX, font * 1.4, thick + 1)
-    r = 6 * thick + 2
+    (tw, th), _ = cv2.getTextSize("V", cv2.FONT_HERSHEY_SIMPLEX, font * V_FONT, thick + 1)
+    r = V_ARM * thick + 2
     return [(vx - r, hy - r - th, vx + r + tw, hy + r)]
 
 
