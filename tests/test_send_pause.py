@@ -398,3 +398,24 @@ def test_marlin_without_m0_declining_stops_before_the_next_line(tmp_path):
     assert "G1 X5 Y5" not in emu.log
     st = jr.read(path.with_name("p.gcode.journal"))
     assert st.complete == 2                       # --resume starts at the M0
+
+
+@pytest.mark.parametrize("report,at_pause", [
+    ("<Hold:0|WPos:10.015,5.000,0.000|FS:0,0>", True),      # within a step of the M0's point
+    ("<Hold:0|WPos:10.050,5.000,0.000|FS:0,0>", False),     # held 0.05 mm short of it
+    ("<Hold:0|WPos:10.000,3.500,0.000|FS:0,0>", False),     # 1.5 mm short along Y
+    ("<Hold:0|WPos:0.3937,0.1969,0.000|FS:0,0>", True),     # $13=1: the same point in inches
+    ("<Hold:0|WPos:0.3957,0.1969,0.000|FS:0,0>", False),    # 0.05 mm short, in inches
+    ("<Hold:0|MPos:-90.000,-195.000,-20.000|WCO:-100.000,-200.000,-20.000|FS:0,0>", True),
+    ("<Hold:0|MPos:-90.000,-195.000,-20.000|FS:0,0>", False),  # no WCO ever seen: offset 0
+])
+def test_grbl_a_hold_without_bf_is_the_pause_only_at_the_m0_s_own_point(report, at_pause):
+    """Without Bf in reports, a Hold:0 is taken for the M0's pause only where the tool stands
+    at the point the M0 was programmed at, to about a step (0.02 mm). A feed hold pressed on
+    the last move, a little before it, is not the pause: taken for it, the operator would be
+    asked for the tool change before the tool got there, and the answer's `~` would end the
+    operator's own hold."""
+    from stiacciato.send.grbl import GrblStreamer, parse_status
+    s = GrblStreamer(None, None)                  # only its status bookkeeping runs
+    st = s._take_status(report)
+    assert s._at_pause(st, (10.0, 5.0, None)) is at_pause
