@@ -31,7 +31,6 @@ class Scaffold:
     labelme_kept: bool                          # an existing LabelMe file was left as it was
     size: tuple[int, int]                       # image (width, height)
     vanishing_point: tuple[float, float] | None
-    detector: dict | None                       # AutoVP.as_dict(), when it found one
     refusal: str | None                         # why it found none
 
 
@@ -192,5 +191,4 @@ def scaffold(image: str | Path, job_dir: str | Path, *, title: str | None = None
                     suggestion=_suggestion(detected, refusal))
     write_text(toml_path, text)
     return Scaffold(job_toml=toml_path, labelme=labelme_path, labelme_kept=kept, size=(w, h),
-                    vanishing_point=detected.point if detected else None,
-                    detector=detected.as_dict() if detected else None, refusal=refusal)
+                    vanishing_point=detected.point if detected else None, refusal=refusal)

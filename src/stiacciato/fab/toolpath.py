@@ -593,7 +593,6 @@ class _Samples:
             level = np.maximum(a[kk, cc], b[kk, cc])
             z_out[kk, cc] = level
             z_in[kk, cc + 1] = level
-        self.cuts_avoided = int(kk.size)
         # flat sequence: per pixel [arrival if different] own tip [departure if different]
         flat_t = t.ravel()
         p_in = np.flatnonzero(z_in.ravel() != flat_t)

@@ -34,7 +34,6 @@ class Annotation:
     shapes: tuple[Shape, ...]     # area shapes in painting order
     lines: tuple[Segment, ...]    # "line" shapes labelled "vanishing"
     image_size: tuple[int, int] | None   # (width, height) if the file gives it
-    raw: dict[str, Any]
 
 
 def read(path: Path) -> Annotation:
@@ -98,7 +97,7 @@ def parse(data: Any, path: Path) -> Annotation:
         if not (isinstance(w, int) and isinstance(h, int) and w > 0 and h > 0):
             raise StiacciatoError("imageWidth/imageHeight must be positive whole numbers", file=path)
         size = (w, h)
-    return Annotation(tuple(shapes), tuple(lines), size, data)
+    return Annotation(tuple(shapes), tuple(lines), size)
 
 
 MAX_COORD = 1e6  # pixels: far beyond any painting, well inside what cv2 draws with int32

@@ -57,7 +57,6 @@ class GcodeFile:
 
     path: Path
     lines: list[Line]
-    total_file_lines: int
     sha256: str
     # file line of each program pause (M0; M1 too on Marlin) -> what the operator should read
     pauses: dict[int, str] = field(default_factory=dict)
@@ -193,8 +192,7 @@ def load(path: str | Path, protocol: str) -> GcodeFile:
             pauses[i] = pause_message(raw_lines, i - 1, t, protocol)
     if not lines:
         raise StiacciatoError("the G-code file has no commands", file=p)
-    return GcodeFile(p, lines, len(raw_lines), hashlib.sha256(data).hexdigest(), pauses, protocol,
-                   bed)
+    return GcodeFile(p, lines, hashlib.sha256(data).hexdigest(), pauses, protocol, bed)
 
 
 def _bed_size(shape: str) -> tuple[float, float] | None:
