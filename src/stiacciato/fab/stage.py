@@ -64,17 +64,17 @@ def _relief_of(solid: Any) -> Relief:
 
 def run(ctx, solid: Any) -> tuple[Program, dict[str, Any]]:
     prof = ctx.profile
-    opts = settings(ctx)
+    opts = settings(ctx)     # checked for every kind: a typo in [gcode] fails FDM builds too
     if prof.kind == "mesh":
         section = {"machine": "mesh", "files": [],
                    "note": f"profile {prof.name} prints from the STL/3MF: no G-code"}
         return Program("none", (), section), {"gcode": section}
     if prof.kind == "fdm":
-        return _fdm(ctx, solid, opts)
+        return _fdm(ctx, solid)
     return _cnc(ctx, solid, opts)
 
 
-def _fdm(ctx, solid: Any, opts: GcodeSettings) -> tuple[Program, dict[str, Any]]:
+def _fdm(ctx, solid: Any) -> tuple[Program, dict[str, Any]]:
     prof = ctx.profile
     stl = getattr(solid, "stl", None)
     if stl is None or not Path(stl).is_file():
