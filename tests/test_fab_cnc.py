@@ -14,7 +14,7 @@ import pytest
 from stiacciato import pipeline, profiles
 from stiacciato.errors import StiacciatoError
 from stiacciato.files import write_json
-from stiacciato.fab import gcode, simulate, stage, toolpath
+from stiacciato.fab import gcode, simplify, simulate, stage, toolpath
 from stiacciato.fab.info import parse
 from stiacciato.relief.model import Relief
 from fab_helpers import cnc, dome_and_box, relief, tool
@@ -182,7 +182,7 @@ def test_douglas_peucker_keeps_every_sample_within_tolerance():
     x = np.linspace(0, 20, 500)
     z = np.stack([np.sin(x * k) + 0.05 * rng.standard_normal(500) for k in (0.3, 1, 3)])
     z = np.vstack([z, np.zeros((1, 500)), np.where(x > 10, 2.0, 0.0)[None]])
-    keep = gcode.simplify(z, 0.02)
+    keep = simplify.simplify(z, 0.02)
     for row, k in zip(z, keep):
         cols = np.flatnonzero(k)
         assert cols[0] == 0 and cols[-1] == 499
@@ -196,7 +196,7 @@ def test_douglas_peucker_keeps_a_gentle_curve_within_tolerance():
     spanned the whole bend: 0.1 mm below the surface, a simulated gouge twice the tolerance."""
     x = np.arange(2000, dtype=np.float64)
     z = (-9.0 + 3.0 * (x / 2000) ** 2)[None].astype(np.float32)   # 1.5e-6 mm bend a sample
-    keep = gcode.simplify(z, 0.025)
+    keep = simplify.simplify(z, 0.025)
     cols = np.flatnonzero(keep[0])
     chord = np.interp(x, cols, z[0, cols].astype(np.float64))
     assert np.abs(chord - z[0]).max() <= 0.025 + 1e-6
@@ -205,7 +205,7 @@ def test_douglas_peucker_keeps_a_gentle_curve_within_tolerance():
     flat_z = np.concatenate([z[0], z[0][::-1]])
     force = np.zeros(flat_x.size, bool)
     force[[0, 1999, 2000, 3999]] = True
-    kept = np.flatnonzero(gcode.simplify_flat(flat_x, flat_z, force, 0.025))
+    kept = np.flatnonzero(simplify.simplify_flat(flat_x, flat_z, force, 0.025))
     for lo, hi in ((0, 2000), (2000, 4000)):
         k = kept[(kept >= lo) & (kept < hi)]
         line = np.interp(np.arange(lo, hi), k, flat_z[k].astype(np.float64))

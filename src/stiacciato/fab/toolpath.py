@@ -26,8 +26,8 @@ import numpy as np
 from ..errors import StiacciatoError
 from ..profiles import Cnc, Tool
 from ..relief.model import Relief
-from .gcode import simplify_flat
 from .model import Pass, Toolpath
+from .simplify import simplify_flat
 from .simulate import swept
 from .tools import compensate, profile_mm, tip_at, tip_between
 
