@@ -32,15 +32,15 @@ class Simulation:
     report: dict[str, Any] = field(default_factory=dict)
 
 
-def tip_field(runs, shape: tuple[int, int], mm: float) -> np.ndarray:
+def tip_field(runs, shape: tuple[int, int], mm_per_px: float) -> np.ndarray:
     """Lowest tip height each pixel sees from these runs (BIG where the tool never passes)."""
     rows, cols = shape
     field_ = np.full(rows * cols, BIG, dtype=np.float32)
     for run in runs:
         if len(run) == 0:
             continue
-        c = run[:, 0] / mm
-        r = (rows - 1) - run[:, 1] / mm
+        c = run[:, 0] / mm_per_px
+        r = (rows - 1) - run[:, 1] / mm_per_px
         z = run[:, 2]
         if len(run) == 1:
             ci, ri, zi = c, r, z
@@ -59,21 +59,21 @@ def tip_field(runs, shape: tuple[int, int], mm: float) -> np.ndarray:
     return field_.reshape(rows, cols)
 
 
-def swept(p: Pass, shape: tuple[int, int], mm: float) -> np.ndarray:
+def swept(p: Pass, shape: tuple[int, int], mm_per_px: float) -> np.ndarray:
     """The surface one pass leaves of an unbounded stock (work Z): its tool swept along it."""
-    return sweep(tip_field(p.runs, shape, mm), p.tool, mm)
+    return sweep(tip_field(p.runs, shape, mm_per_px), p.tool, mm_per_px)
 
 
 def simulate(relief: Relief, tp: Toolpath, tolerance_mm: float) -> Simulation:
     """Cut the stock with every pass and measure the result against the relief."""
     shape = tp.shape
-    mm = tp.mm_per_px
+    mm_per_px = tp.mm_per_px
     target = np.asarray(relief.z, dtype=np.float32) - np.float32(tp.z_top_mm)   # work frame
     machined = np.zeros(shape, dtype=np.float32)                                # stock top
     finish = None
     cuts = []       # per pass: the thickest layer it takes off anywhere (one level: its depth of cut)
     for p in tp.passes:
-        left = swept(p, shape, mm)
+        left = swept(p, shape, mm_per_px)
         cuts.append({"tool": p.tool.name, "role": p.role, "direction": p.direction,
                      "removed_mm": round(float(max(0.0, (machined - left).max())), 3),
                      "stepdown_mm": p.tool.stepdown_mm})
@@ -93,10 +93,10 @@ def simulate(relief: Relief, tp: Toolpath, tolerance_mm: float) -> Simulation:
     }
     if finish is not None:
         # What no path of this tool could remove: the opening of the target by the tool.
-        reach = sweep(compensate(target, finish, mm), finish, mm)
+        reach = sweep(compensate(target, finish, mm_per_px), finish, mm_per_px)
         unreach = (reach - target) > NEAR_MM
         report["unreachable_share"] = round(float(unreach.mean()), 4)
-        report["unreachable_area_mm2"] = round(float(unreach.sum()) * mm * mm, 1)
+        report["unreachable_area_mm2"] = round(float(unreach.sum()) * mm_per_px * mm_per_px, 1)
         extra = machined - reach       # what the scan lines' spacing leaves above the reachable
         report["left_by_stepover_max_mm"] = round(float(max(0.0, extra.max())), 4)
         report["left_by_stepover_share"] = round(float(np.mean(extra > NEAR_MM)), 5)

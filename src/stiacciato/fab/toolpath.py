@@ -89,7 +89,7 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
     if not settings.allowance_mm >= 0:
         raise StiacciatoError("allowance_mm must be zero or more")
     z = np.asarray(relief.z, dtype=np.float32)
-    mm = float(relief.mm_per_px)
+    mm_per_px = float(relief.mm_per_px)
     rows, cols = z.shape
     width, height = relief.width_mm, relief.height_mm
     z_top = float(z.max())
@@ -113,9 +113,9 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
         if so > tool.diameter_mm:
             raise StiacciatoError(f"tool '{tool.name}': step-over {so:g} mm is wider than the "
                                   f"tool ({tool.diameter_mm:g} mm) and would leave ridges")
-        if tool.diameter_mm / 2 < mm:
+        if tool.diameter_mm / 2 < mm_per_px:
             raise StiacciatoError(f"tool '{tool.name}' ({tool.diameter_mm:g} mm) is finer than "
-                                  f"two pixels ({mm:g} mm each): use a finer relief")
+                                  f"two pixels ({mm_per_px:g} mm each): use a finer relief")
     work = z - np.float32(z_top)            # work Z of the target surface (<= 0)
     tol = cnc.tolerance_mm
     passes: list[Pass] = []
@@ -124,7 +124,7 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
     touch_off = None
 
     say("gcode: finishing tool compensation", 0.1)
-    tip_f = compensate(work, finish, mm)
+    tip_f = compensate(work, finish, mm_per_px)
     deepest = -float(tip_f.min())
     if deepest > finish.flute_length_mm + 1e-6:
         raise ReachError(f"the relief needs a cut {deepest:.2f} mm deep, beyond the reach "
@@ -135,7 +135,7 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
         raise StiacciatoError(f"roughing tool '{rough.name}' must be a flat end mill")
     if rough is not None:
         say("gcode: roughing", 0.3)
-        tip_r = compensate(work, rough, mm) + np.float32(settings.allowance_mm)
+        tip_r = compensate(work, rough, mm_per_px) + np.float32(settings.allowance_mm)
         r_deep = -float(tip_r.min())
         if r_deep > rough.flute_length_mm + 1e-6:
             raise ReachError(f"the relief needs roughing {r_deep:.2f} mm deep, beyond the "
@@ -145,12 +145,13 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
     rest_needed = deepest > finish.stepdown_mm + tol / 2.0
     left = np.zeros_like(work)              # the stock before the finish (work Z)
     if rough is not None:
-        rp = _rough(tip_r, work, rough, mm, settings.allowance_mm, tol) if r_deep > 0 else None
+        rp = (_rough(tip_r, work, rough, mm_per_px, settings.allowance_mm, tol)
+              if r_deep > 0 else None)
         if rp is not None and rp.runs:
             passes.append(rp)
-            touch_off = _touch_off(tip_r, rp, mm, finish.diameter_mm + FLOOR_CLEARANCE_MM)
+            touch_off = _touch_off(tip_r, rp, mm_per_px, finish.diameter_mm + FLOOR_CLEARANCE_MM)
             if rest_needed:     # exactly as the roughing file cuts it: the simulation's sweep
-                left = np.minimum(swept(rp, work.shape, mm), left)
+                left = np.minimum(swept(rp, work.shape, mm_per_px), left)
         else:
             report["roughing"] = ("skipped: nothing to remove beyond the allowance" if rp is None
                                   else "skipped: the roughing tool fits on none of its scan "
@@ -167,16 +168,16 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
         stock = None
         if rest_needed:
             if k:               # what the finish along the first direction left (Y after X)
-                left = np.minimum(swept(passes[-1], work.shape, mm), left)
+                left = np.minimum(swept(passes[-1], work.shape, mm_per_px), left)
             # rest levels on this finish's own scan lines: the step-down bound holds per line
-            rest, stock = _rest(tip_f, work, left, finish, mm, stepover, tol, d)
+            rest, stock = _rest(tip_f, work, left, finish, mm_per_px, stepover, tol, d)
             passes += rest
             levels += len(rest)
-        passes.append(_finish(tip_f, work, finish, mm, stepover, d, tol / 2.0, stock))
+        passes.append(_finish(tip_f, work, finish, mm_per_px, stepover, d, tol / 2.0, stock))
     if levels:
         report["rest"] = (f"{levels} level(s) of {finish.name} where the stock left was more "
                           f"than its {finish.stepdown_mm:g} mm step-down above the finish")
-    tp = Toolpath(passes=tuple(passes), mm_per_px=mm, shape=(rows, cols), z_top_mm=z_top,
+    tp = Toolpath(passes=tuple(passes), mm_per_px=mm_per_px, shape=(rows, cols), z_top_mm=z_top,
                   stock_mm=(round(width, 3), round(height, 3), cnc.stock_thickness_mm),
                   safe_z_mm=cnc.safe_z_mm, report=report, warnings=tuple(warnings),
                   touch_off_mm=touch_off)
@@ -197,7 +198,7 @@ def _check_engagement(deepest: float, rough: Tool | None, finish: Tool, s: Setti
             "(--allowance / allowance_mm)")
 
 
-def _touch_off(tip: np.ndarray, rough: Pass, mm: float, min_floor_mm: float
+def _touch_off(tip: np.ndarray, rough: Pass, mm_per_px: float, min_floor_mm: float
                ) -> tuple[float, float, float, float] | None:
     """Where the tool after roughing is zeroed: X, Y (work mm) and width of the widest flat
     patch roughing leaves at a known height, and that height Z.
@@ -212,9 +213,9 @@ def _touch_off(tip: np.ndarray, rough: Pass, mm: float, min_floor_mm: float
     neither will do.
     """
     rows, cols = tip.shape
-    r_px = rough.tool.diameter_mm / 2.0 / mm
+    r_px = rough.tool.diameter_mm / 2.0 / mm_per_px
     floor_z = rough.levels_mm[-1]
-    lines = np.unique(np.rint(rows - 1 - np.concatenate([r[:, 1] for r in rough.runs]) / mm)
+    lines = np.unique(np.rint(rows - 1 - np.concatenate([r[:, 1] for r in rough.runs]) / mm_per_px)
                       ).astype(np.int64)                        # the rows the tool ran along
     ry = np.arange(rows, dtype=np.float32)          # the stock's edges pass through the outer
     rx = np.arange(cols, dtype=np.float32)          # samples (x = 0 at column 0)
@@ -232,7 +233,7 @@ def _touch_off(tip: np.ndarray, rough: Pass, mm: float, min_floor_mm: float
     down[lines] = tip[lines] <= floor_z + 1e-3
     floor_area = dist_to(down) <= r_px                          # swept flat at the last level
     floor = np.minimum(edge, dist_to(~floor_area)) if floor_z < 0 else np.zeros_like(edge)
-    best_top, best_floor = float(top.max()) * mm, float(floor.max()) * mm
+    best_top, best_floor = float(top.max()) * mm_per_px, float(floor.max()) * mm_per_px
     if 2 * best_floor < min_floor_mm:
         best_floor = 0.0                # the next tool would meet the walls round it
     if 2 * best_top >= COMFORTABLE_TOUCH_OFF_MM or best_top >= best_floor:
@@ -242,26 +243,26 @@ def _touch_off(tip: np.ndarray, rough: Pass, mm: float, min_floor_mm: float
     if 2 * best < MIN_TOUCH_OFF_MM:
         return None                     # a point or a sliver: nothing to touch a tool off on
     # of the (near) widest spots, the one nearest the middle: a strip's middle, not its corner
-    rr, cc = np.nonzero(free * mm >= best - 0.05)
+    rr, cc = np.nonzero(free * mm_per_px >= best - 0.05)
     k = int(np.argmin((rr - rows / 2.0) ** 2 + (cc - cols / 2.0) ** 2))
     r, c = int(rr[k]), int(cc[k])
-    return (round(c * mm, 1), round((rows - 1 - r) * mm, 1),
-            round(2.0 * float(free[r, c]) * mm, 1), round(z, 3))
+    return (round(c * mm_per_px, 1), round((rows - 1 - r) * mm_per_px, 1),
+            round(2.0 * float(free[r, c]) * mm_per_px, 1), round(z, 3))
 
 
-def _to_work(cols_px: np.ndarray, rows_px: np.ndarray, z: np.ndarray, rows: int, mm: float,
+def _to_work(cols_px: np.ndarray, rows_px: np.ndarray, z: np.ndarray, rows: int, mm_per_px: float,
              ) -> np.ndarray:
     """Pixel (column, row, z) to work (x, y, z) mm, rounded to the G-code's 0.001 mm."""
     pts = np.empty((len(z), 3), dtype=np.float64)
-    pts[:, 0] = cols_px * mm
-    pts[:, 1] = (rows - 1 - rows_px) * mm
+    pts[:, 0] = cols_px * mm_per_px
+    pts[:, 1] = (rows - 1 - rows_px) * mm_per_px
     pts[:, 2] = z
     return np.round(pts, 3) + 0.0   # + 0.0 turns -0.0 into 0.0
 
 
-def _step_px(stepover: float, mm: float) -> int:
+def _step_px(stepover: float, mm_per_px: float) -> int:
     """Step-over in whole pixels: at most the asked one (2 % slack for inexact pixel sizes)."""
-    return max(1, int(np.floor(stepover / mm * 1.02 + 1e-9)))
+    return max(1, int(np.floor(stepover / mm_per_px * 1.02 + 1e-9)))
 
 
 def _scan_lines(n: int, step_px: int) -> np.ndarray:
@@ -269,7 +270,7 @@ def _scan_lines(n: int, step_px: int) -> np.ndarray:
     return idx if idx[-1] == n - 1 else np.append(idx, n - 1)
 
 
-def _finish(tip: np.ndarray, work: np.ndarray, tool: Tool, mm: float, stepover: float,
+def _finish(tip: np.ndarray, work: np.ndarray, tool: Tool, mm_per_px: float, stepover: float,
             direction: str, tol: float, stock: np.ndarray | None = None) -> Pass:
     """One continuous zigzag along X (rows) or Y (columns), links climbing over the edge.
 
@@ -280,7 +281,7 @@ def _finish(tip: np.ndarray, work: np.ndarray, tool: Tool, mm: float, stepover: 
     rows = tip.shape[0]
     grid = tip if direction == "x" else tip.T          # lines are the rows of `grid`
     surface = work if direction == "x" else work.T
-    step_px = _step_px(stepover, mm)
+    step_px = _step_px(stepover, mm_per_px)
     lines = _scan_lines(grid.shape[0], step_px)
     zl = grid[lines]
     floor = None                                       # per link: the lowest it may cross at
@@ -288,12 +289,12 @@ def _finish(tip: np.ndarray, work: np.ndarray, tool: Tool, mm: float, stepover: 
         edges = np.where(np.arange(len(lines) - 1) % 2, 0, grid.shape[1] - 1)
         rr = np.concatenate([np.arange(a, b + 1) for a, b in zip(lines[:-1], lines[1:])])
         cc = np.repeat(edges, np.diff(lines) + 1)
-        lim = tip_at(stock if direction == "x" else stock.T, tool, mm, rr, cc)
+        lim = tip_at(stock if direction == "x" else stock.T, tool, mm_per_px, rr, cc)
         floor = np.maximum.reduceat(lim, np.concatenate([[0], np.cumsum(np.diff(lines) + 1)[:-1]]))
         floor -= np.float32(tool.stepdown_mm)
 
     def mid_at(k: np.ndarray, c: np.ndarray) -> np.ndarray:
-        return tip_between(surface, tool, mm, lines[k], c)
+        return tip_between(surface, tool, mm_per_px, lines[k], c)
 
     samples = _Samples(zl, tol, mid_at)
     keep = simplify_flat(samples.x, samples.z, samples.force(None), tol)
@@ -317,16 +318,16 @@ def _finish(tip: np.ndarray, work: np.ndarray, tool: Tool, mm: float, stepover: 
         chunks.append(line_pts)
     pts = np.vstack(chunks)
     a, b = (pts[:, 0], pts[:, 1]) if direction == "x" else (pts[:, 1], pts[:, 0])
-    run = _dedupe(_to_work(a, b, pts[:, 2], rows, mm))
+    run = _dedupe(_to_work(a, b, pts[:, 2], rows, mm_per_px))
     return Pass(tool=tool, role="finish", direction=direction, runs=(run,),
-                stepover_mm=step_px * mm)
+                stepover_mm=step_px * mm_per_px)
 
 
-def _rough(tip: np.ndarray, work: np.ndarray, tool: Tool, mm: float, allowance: float,
+def _rough(tip: np.ndarray, work: np.ndarray, tool: Tool, mm_per_px: float, allowance: float,
            tol: float) -> Pass:
     """Step-down levels along X; at each level cut only where it removes material."""
     rows, cols = tip.shape
-    step_px = _step_px(tool.stepover_mm, mm)
+    step_px = _step_px(tool.stepover_mm, mm_per_px)
     lines = _scan_lines(rows, step_px)
     tl = tip[lines]
     bottom = float(tl.min())
@@ -338,7 +339,7 @@ def _rough(tip: np.ndarray, work: np.ndarray, tool: Tool, mm: float, allowance: 
         if lv <= bottom:
             break
         k += 1
-    gap_px = int(np.ceil(tool.diameter_mm / mm))
+    gap_px = int(np.ceil(tool.diameter_mm / mm_per_px))
     dp_tol = min(tol, allowance / 2.0) if allowance > 0 else tol / 2.0
     runs: list[np.ndarray] = []
     prev_level = 0.0
@@ -347,15 +348,16 @@ def _rough(tip: np.ndarray, work: np.ndarray, tool: Tool, mm: float, allowance: 
         prev_level = lv
 
         def mid_at(k: np.ndarray, c: np.ndarray, lv: float = lv) -> np.ndarray:
-            m = tip_between(work, tool, mm, lines[k], c) + np.float32(allowance)
+            m = tip_between(work, tool, mm_per_px, lines[k], c) + np.float32(allowance)
             return np.maximum(m, np.float32(lv))
 
-        runs += _level_runs(np.maximum(tl, np.float32(lv)), cut, lines, mid_at, dp_tol, rows, mm)
+        runs += _level_runs(np.maximum(tl, np.float32(lv)), cut, lines, mid_at, dp_tol, rows,
+                            mm_per_px)
     return Pass(tool=tool, role="rough", direction="x", runs=tuple(runs),
-                stepover_mm=step_px * mm, levels_mm=tuple(round(v, 3) for v in levels))
+                stepover_mm=step_px * mm_per_px, levels_mm=tuple(round(v, 3) for v in levels))
 
 
-def _rest(tip: np.ndarray, work: np.ndarray, left: np.ndarray, tool: Tool, mm: float,
+def _rest(tip: np.ndarray, work: np.ndarray, left: np.ndarray, tool: Tool, mm_per_px: float,
           stepover: float, tol: float, direction: str = "x"
           ) -> tuple[list[Pass], np.ndarray | None]:
     """Rest machining: the finishing tool's own step-down levels wherever the stock left is more
@@ -383,18 +385,18 @@ def _rest(tip: np.ndarray, work: np.ndarray, left: np.ndarray, tool: Tool, mm: f
     thick = (left - work) > slack
     if not thick.any():
         return [], None
-    r_px = int(np.ceil(tool.diameter_mm / 2.0 / mm)) + 1
+    r_px = int(np.ceil(tool.diameter_mm / 2.0 / mm_per_px)) + 1
     rr, cc = np.nonzero(thick)
     r0, c0 = max(int(rr.min()) - 2 * r_px, 0), max(int(cc.min()) - 2 * r_px, 0)
     box = (slice(r0, int(rr.max()) + 2 * r_px + 1), slice(c0, int(cc.max()) + 2 * r_px + 1))
     t, w, lf = tip[box], work[box], left[box]
     near = cv2.dilate(thick[box].astype(np.uint8), np.ones((2 * r_px + 1,) * 2, np.uint8)) > 0
-    meet = np.where(near, compensate(lf, tool, mm), t)
+    meet = np.where(near, compensate(lf, tool, mm_per_px), t)
     excess = meet - t
     most = float(excess.max())
     if most <= slack:
         return [], None
-    step_px = _step_px(stepover, mm)
+    step_px = _step_px(stepover, mm_per_px)
     across = direction == "y"               # lines are columns: work on the transposed box
     g_t, g_w, g_l, g_m, g_e = ((a.T if across else a) for a in (t, w, lf, meet, excess))
     first, along0 = (c0, r0) if across else (r0, c0)
@@ -407,7 +409,7 @@ def _rest(tip: np.ndarray, work: np.ndarray, left: np.ndarray, tool: Tool, mm: f
     bound = lf.copy()
     b_g = bound.T if across else bound
     nearest, off = _nearest_line(local, g_t.shape[0])
-    gap_px = int(np.ceil(tool.diameter_mm / mm))
+    gap_px = int(np.ceil(tool.diameter_mm / mm_per_px))
     passes: list[Pass] = []
     for j in range(1, int(np.ceil(most / d - 1e-6))):
         cut = _close_gaps(el > np.float32(j * d), gap_px)
@@ -416,20 +418,20 @@ def _rest(tip: np.ndarray, work: np.ndarray, left: np.ndarray, tool: Tool, mm: f
 
         def mid_at(k: np.ndarray, c: np.ndarray, j: int = j) -> np.ndarray:
             # the contact with `left` unmasked (not only near thick stock): higher, so safe
-            return np.maximum(tip_between(g_w, tool, mm, local[k], c),
-                              tip_between(g_l, tool, mm, local[k], c) - np.float32(j * d))
+            return np.maximum(tip_between(g_w, tool, mm_per_px, local[k], c),
+                              tip_between(g_l, tool, mm_per_px, local[k], c) - np.float32(j * d))
 
         zl = np.maximum(tl, ml - np.float32(j * d))
-        runs = _level_runs(zl, cut, lines, mid_at, tol / 2.0, rows, mm, col0=along0,
+        runs = _level_runs(zl, cut, lines, mid_at, tol / 2.0, rows, mm_per_px, col0=along0,
                            across=across)
-        runs = _linked(_nearest_first(runs), bound, t, (r0, c0), rows, tool, mm,
+        runs = _linked(_nearest_first(runs), bound, t, (r0, c0), rows, tool, mm_per_px,
                        2.0 * tool.diameter_mm)
         passes.append(Pass(tool=tool, role="rest", direction=direction, runs=runs,
-                           stepover_mm=step_px * mm, levels_mm=(round(-j * d, 3),)))
+                           stepover_mm=step_px * mm_per_px, levels_mm=(round(-j * d, 3),)))
         at = np.where(cut, zl + np.float32(tol / 2.0), np.float32(np.inf))
         for o in np.unique(off):
             sel = np.flatnonzero(off == o)
-            b_g[sel] = np.minimum(b_g[sel], _line_sweep(at, int(o), tool, mm)[nearest[sel]])
+            b_g[sel] = np.minimum(b_g[sel], _line_sweep(at, int(o), tool, mm_per_px)[nearest[sel]])
     if not passes:
         return [], None
     stock = left.copy()
@@ -446,18 +448,18 @@ def _nearest_line(lines: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     return nearest, np.abs(rows - lines[nearest])
 
 
-def _line_sweep(at: np.ndarray, off: int, tool: Tool, mm: float) -> np.ndarray:
+def _line_sweep(at: np.ndarray, off: int, tool: Tool, mm_per_px: float) -> np.ndarray:
     """Per scan line (a row of `at`, tip heights along it, inf where the tool did not go), the
     height the tool leaves `off` pixels beside the line: min over dx of at[c + dx] + p(o, dx).
     Only the line's own positions count, so this is an upper bound of the stock there."""
-    radius_px = tool.diameter_mm / 2.0 / mm
+    radius_px = tool.diameter_mm / 2.0 / mm_per_px
     out = np.full(at.shape, np.inf, dtype=np.float32)
     if off > radius_px:
         return out
     n = at.shape[1]
     span = int(np.floor(np.sqrt(max(radius_px * radius_px - off * off, 0.0)) + 1e-9))
     for dx in range(0, min(span, n - 1) + 1):
-        rise = np.float32(profile_mm(tool, np.hypot(off, dx) * mm))
+        rise = np.float32(profile_mm(tool, np.hypot(off, dx) * mm_per_px))
         np.minimum(out[:, dx:], at[:, : n - dx] + rise, out=out[:, dx:])
         if dx:
             np.minimum(out[:, : n - dx], at[:, dx:] + rise, out=out[:, : n - dx])
@@ -485,7 +487,8 @@ def _nearest_first(runs: list[np.ndarray]) -> list[np.ndarray]:
 
 
 def _level_runs(zl: np.ndarray, cut: np.ndarray, lines: np.ndarray, mid_at, dp_tol: float,
-                rows: int, mm: float, col0: int = 0, across: bool = False) -> list[np.ndarray]:
+                rows: int, mm_per_px: float, col0: int = 0, across: bool = False
+                ) -> list[np.ndarray]:
     """The runs of one level: tip heights `zl` on scan `lines` (rows of the relief's `rows`;
     columns if `across`) where `cut`, samples along them from `col0`, simplified, zigzag (odd
     lines backwards). Only the lines and columns `cut` touches are sampled."""
@@ -514,7 +517,7 @@ def _level_runs(zl: np.ndarray, cut: np.ndarray, lines: np.ndarray, mid_at, dp_t
         along = samples.x[sel].astype(np.float64) + (ca + col0)
         line = np.full(len(sel), lines[r], dtype=np.float64)
         pts = _to_work(*((line, along) if across else (along, line)),
-                       samples.z[sel].astype(np.float64), rows, mm)
+                       samples.z[sel].astype(np.float64), rows, mm_per_px)
         per_line.setdefault(int(r), []).append(_dedupe(pts))
     runs: list[np.ndarray] = []
     for r in sorted(per_line):
@@ -523,7 +526,7 @@ def _level_runs(zl: np.ndarray, cut: np.ndarray, lines: np.ndarray, mid_at, dp_t
 
 
 def _linked(runs: list[np.ndarray], stock: np.ndarray, tip: np.ndarray,
-            origin: tuple[int, int], rows: int, tool: Tool, mm: float, reach_mm: float
+            origin: tuple[int, int], rows: int, tool: Tool, mm_per_px: float, reach_mm: float
             ) -> tuple[np.ndarray, ...]:
     """Join runs whose end and next start are within `reach_mm`: up, across and down instead of
     a retract to the safe height, a rapid and a plunge. The crossing is as high as the tool
@@ -532,8 +535,8 @@ def _linked(runs: list[np.ndarray], stock: np.ndarray, tip: np.ndarray,
     if len(runs) < 2:
         return tuple(runs)
     h, w = stock.shape
-    pix = [np.array([rows - 1 - v[1] / mm - origin[0], v[0] / mm - origin[1]]) for v in
-           (p for r in runs for p in (r[0], r[-1]))]
+    pix = [np.array([rows - 1 - v[1] / mm_per_px - origin[0], v[0] / mm_per_px - origin[1]])
+           for v in (p for r in runs for p in (r[0], r[-1]))]
     near = [k for k in range(len(runs) - 1)
             if np.hypot(*(runs[k + 1][0, :2] - runs[k][-1, :2])) <= reach_mm]
     if not near:
@@ -551,7 +554,8 @@ def _linked(runs: list[np.ndarray], stock: np.ndarray, tip: np.ndarray,
         paths.append(np.clip(nb.reshape(-1, 2), 0, [h - 1, w - 1]))
     starts = np.cumsum([0] + [len(q) for q in paths[:-1]])
     allp = np.vstack(paths)
-    need = np.maximum(tip_at(stock, tool, mm, allp[:, 0], allp[:, 1]), tip[allp[:, 0], allp[:, 1]])
+    need = np.maximum(tip_at(stock, tool, mm_per_px, allp[:, 0], allp[:, 1]),
+                      tip[allp[:, 0], allp[:, 1]])
     cross = np.maximum.reduceat(need, starts)
     out = [runs[0]]
     joins = dict(zip(near, cross))
