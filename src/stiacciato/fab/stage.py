@@ -32,7 +32,7 @@ from .settings import GcodeSettings, parse
 SIM_IMAGE = "cnc-sim.png"
 
 
-def settings(ctx) -> GcodeSettings:
+def settings(ctx: Any) -> GcodeSettings:
     """The job's [gcode] table, strictly checked, with the command line's overrides on top."""
     return parse(ctx.config.tables.get("gcode"), ctx.options.get("gcode"), file=ctx.config.path,
                  profile=ctx.profile)
@@ -44,7 +44,7 @@ def settings(ctx) -> GcodeSettings:
 FORMAT = 3
 
 
-def fingerprint(ctx) -> dict[str, Any]:
+def fingerprint(ctx: Any) -> dict[str, Any]:
     """The profile (and its slicer config), the [gcode] table, the gcode options, FORMAT."""
     prof = ctx.profile
     cfg = prof.fdm.slicer_config if prof.fdm is not None else None
@@ -62,7 +62,7 @@ def _relief_of(solid: Any) -> Relief:
     return relief
 
 
-def run(ctx, solid: Any) -> tuple[Program, dict[str, Any]]:
+def run(ctx: Any, solid: Any) -> tuple[Program, dict[str, Any]]:
     prof = ctx.profile
     opts = settings(ctx)     # checked for every kind: a typo in [gcode] fails FDM builds too
     if prof.kind == "mesh":
@@ -74,7 +74,7 @@ def run(ctx, solid: Any) -> tuple[Program, dict[str, Any]]:
     return _cnc(ctx, solid, opts)
 
 
-def _fdm(ctx, solid: Any) -> tuple[Program, dict[str, Any]]:
+def _fdm(ctx: Any, solid: Any) -> tuple[Program, dict[str, Any]]:
     prof = ctx.profile
     stl = getattr(solid, "stl", None)
     if stl is None or not Path(stl).is_file():
@@ -127,7 +127,7 @@ def pass_time(p: Pass, safe_z: float, rapid: float) -> tuple[float, float]:
     return length, time_s
 
 
-def _cnc(ctx, solid: Any, opts: GcodeSettings) -> tuple[Program, dict[str, Any]]:
+def _cnc(ctx: Any, solid: Any, opts: GcodeSettings) -> tuple[Program, dict[str, Any]]:
     prof = ctx.profile
     cnc = prof.cnc
     assert cnc is not None
@@ -260,7 +260,7 @@ def cnc_report(tp: Toolpath, files: list[Path], rapid: float) -> dict[str, Any]:
     }
 
 
-def load(ctx) -> Program:
+def load(ctx: Any) -> Program:
     """The Program a previous build published in ctx.out_dir (the stage protocol's load)."""
     rep = read_report(ctx.out_dir).get("gcode")
     if not isinstance(rep, dict):

@@ -48,7 +48,7 @@ def compute(job: Job) -> tuple[Heightmap, dict[str, Any], np.ndarray | None]:
     return hm, vp_section, vp_picture
 
 
-def fingerprint(ctx) -> dict[str, Any]:
+def fingerprint(ctx: Any) -> dict[str, Any]:
     """The painting, the segmentation and every job.toml key but the later stages' tables."""
     cfg = ctx.config
     seg = cfg.labelme or cfg.labels
@@ -58,7 +58,7 @@ def fingerprint(ctx) -> dict[str, Any]:
             "regions": cfg.regions}
 
 
-def run(ctx, previous: None = None) -> tuple[Heightmap, dict[str, Any]]:
+def run(ctx: Any, previous: None = None) -> tuple[Heightmap, dict[str, Any]]:
     job = ctx.job
     hm, vp_section, vp_picture = compute(job)
     out = ctx.stage_dir
@@ -84,7 +84,7 @@ def run(ctx, previous: None = None) -> tuple[Heightmap, dict[str, Any]]:
 
 
 
-def load(ctx) -> Heightmap:
+def load(ctx: Any) -> Heightmap:
     """The heightmap a previous build published: arrays from files, planes from the report."""
     out = ctx.out_dir
     rep = read_report(out)
