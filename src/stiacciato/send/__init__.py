@@ -1,6 +1,7 @@
 """Sending G-code to machines: GRBL character counting, Marlin line numbers, a durable journal.
 
-Independent of the relief stages: any G-code file goes. `send_file` is the one entry point.
+Independent of the relief stages: any G-code file goes. `send_file` streams a file (the `send`
+command, `build --send`); `jog.Jogger` jogs and zeroes a GRBL mill between two tool files (`jog`).
 """
 
 from __future__ import annotations
