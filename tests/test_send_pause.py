@@ -415,7 +415,7 @@ def test_grbl_a_hold_without_bf_is_the_pause_only_at_the_m0_s_own_point(report, 
     the last move, a little before it, is not the pause: taken for it, the operator would be
     asked for the tool change before the tool got there, and the answer's `~` would end the
     operator's own hold."""
-    from stiacciato.send.grbl import GrblStreamer, parse_status
+    from stiacciato.send.grbl import GrblStreamer
     s = GrblStreamer(None, None)                  # only its status bookkeeping runs
     st = s._take_status(report)
     assert s._at_pause(st, (10.0, 5.0, None)) is at_pause
