@@ -430,12 +430,18 @@ def test_a_resume_after_grbl_restarted_mid_job_needs_rehomed(tmp_path):
     res, stop = run(emu, path, "grbl")
     assert stop is not None and "restarted in the middle of the job" in str(stop)
     assert emu.events.count("boot") == 2                       # on open, and in mid-job
+    _resume_needs_rehomed(path, r"stopped when GRBL restarted in the middle of it, after which "
+                          r"the machine counts its position from where the tool stood, and a "
+                          r"resume would cut in the wrong place.*--home.*--rehomed")
+
+
+def _resume_needs_rehomed(path, match: str) -> None:
+    """`--resume` is refused, saying `match`, before a byte goes out (on a board that keeps
+    power when the port opens: no restart there to refuse it for), and goes with --rehomed."""
     again = grbl(speed=50.0, reset_on_open=False)
-    with pytest.raises(StiacciatoError, match=r"stopped when GRBL restarted in the middle of "
-                       r"it, after which the machine counts its position from where the tool "
-                       r"stood, and a resume would cut in the wrong place.*--home.*--rehomed"):
+    with pytest.raises(StiacciatoError, match=match):
         run(again, path, "grbl", resume=True)
-    assert bytes(again.received) == b""                        # refused before a byte went out
+    assert bytes(again.received) == b""
     res, stop = run(grbl(speed=50.0), path, "grbl", resume=True, rehomed=True)
     assert stop is None and res.completed and res.resumed_from is not None
 
@@ -498,16 +504,18 @@ def test_complete_trails_the_acknowledged_line_by_what_may_be_planned_and_two_li
 
 
 def test_an_alarm_whose_alarm_line_was_lost_stops_on_the_status_report(tmp_path):
-    # A hard limit in the last moves, every line acknowledged, and the `ALARM:1` line lost on
-    # the wire: only the status reports say `<Alarm|…>`. The sender waited for an Idle report
+    # A probe failing in the last moves (ALARM:5: not critical, GRBL still answers `?`), every
+    # line acknowledged, and the `ALARM:5` line lost on the wire: only the status reports say
+    # `<Alarm|…>`. The sender waited for an Idle report
     # that never comes, for ever; it now stops at the first Alarm report, as for ALARM:N (hold,
     # reset, journalled), and the resume asks --rehomed: the code, and so whether the position
     # was kept, is not known.
     lines = ["G21", "G90", "G0 Z5", "G1 X20 F600", "G1 Y20", "G0 Z5"]
     path = write(tmp_path, lines)
-    emu = grbl(speed=5.0, faults=Faults(alarm_after=1 + len(lines), alarm_lost=True))
+    emu = grbl(speed=5.0, faults=Faults(alarm_after=1 + len(lines), alarm_lost=True,
+                                        alarm_code=5))
     stop = _stop_or_give_up(emu, path)
-    assert "lost ALARM:1" in emu.events                   # raised, and never reached the host
+    assert "lost ALARM:5" in emu.events                   # raised, and never reached the host
     assert str(stop).startswith(f"{path}:6: GRBL is in alarm (its status report says Alarm; "
                                 "the ALARM line itself was not seen")
     wire = bytes(emu.received).replace(b"?", b"")
@@ -524,14 +532,14 @@ def test_an_alarm_whose_alarm_line_was_lost_stops_on_the_status_report(tmp_path)
 
 
 def test_error_9_after_an_alarm_whose_line_was_lost_is_that_alarm(tmp_path):
-    # A hard limit in mid-job with `ALARM:1` lost on the wire: the lines still in GRBL's buffer
-    # come back as error:9 (locked out in alarm) before any status report says Alarm. Stopped
-    # as an error, the job resumed without re-homing, at a position the limit had lost.
+    # A non-critical alarm in mid-job (ALARM:5, a probe that failed) with its line lost on the
+    # wire: the lines still in GRBL's buffer come back as error:9 (locked out in alarm) before
+    # any status report says Alarm. Stopped as an error, the job resumed without re-homing.
     lines = cnc_lines(400)
     path = write(tmp_path, lines)
-    emu = grbl(speed=50.0, faults=Faults(alarm_after=150, alarm_lost=True))
+    emu = grbl(speed=50.0, faults=Faults(alarm_after=150, alarm_lost=True, alarm_code=5))
     res, stop = run(emu, path, "grbl")
-    assert stop is not None and "lost ALARM:1" in emu.events
+    assert stop is not None and "lost ALARM:5" in emu.events
     assert stop.line == 150 and emu.errors[0] == (expected(lines, "grbl")[149], 9)
     assert str(stop).startswith(f"{path}:150: GRBL error:9 (G-code commands are locked out "
                                 "during alarm or jog state.) on 'G1X5.40Y2.6': GRBL is in "
@@ -542,3 +550,31 @@ def test_error_9_after_an_alarm_whose_line_was_lost_is_that_alarm(tmp_path):
     with pytest.raises(StiacciatoError, match=r"stopped on a GRBL alarm whose ALARM line was "
                        r"not seen.*--rehomed"):
         run(grbl(speed=50.0), path, "grbl", resume=True)
+
+
+def test_a_hard_limit_whose_alarm_line_was_lost_stops_as_silence_and_resumes_only_rehomed(tmp_path):
+    # GRBL 1.1 in a critical alarm (hard or soft limit) spins in protocol.c waiting for a reset:
+    # no `?` is answered, no line parsed. With `ALARM:1` lost on the wire the job can only stop
+    # as "stopped answering", which used to be journalled as a lost link and resumed without
+    # re-homing, at a position the limit switch's sudden halt had lost.
+    lines = cnc_lines(400)
+    path = write(tmp_path, lines)
+    emu = grbl(speed=50.0, faults=Faults(alarm_after=150, alarm_lost=True))
+    stop = _stop_or_give_up(emu, path)
+    assert "lost ALARM:1" in emu.events and "critical" in emu.events
+    assert emu.status_unanswered >= 5                   # polled at 5 Hz, answered never
+    assert emu.errors == []                             # nothing parsed after the alarm: no error:9
+    assert emu.log == expected(lines, "grbl")[:149]     # $I and 149 lines acknowledged
+    assert str(stop).startswith(f"{path}:149: GRBL stopped answering for 5 s")
+    sent = bytes(emu.received).replace(b"?", b"")
+    head, tail = sent[:sent.index(b"!")], sent[sent.index(b"!"):]
+    assert tail == b"!\x18"                             # the hold, the reset; nothing more
+    wire = [x.encode() for x in expected(lines, "grbl")]
+    k = head.count(b"\n") - 1
+    assert k > 149 and head == b"$I\n" + b"".join(x + b"\n" for x in wire[:k])
+    assert emu.state == "Alarm" and not emu.critical    # the reset ends the loop, not the alarm
+    st = jr.read(path.with_name("job.nc.journal"))
+    assert st.records[-1]["kind"] == "lost" and "stopped answering" in st.stop_reason
+    _truthful(emu, lines, st.complete)
+    _resume_needs_rehomed(path, r"stopped when GRBL stopped answering in the middle of it.*"
+                          r"whether the machine's position was kept cannot be told.*--rehomed")

@@ -114,6 +114,10 @@ RESTARTED_MID_JOB = "GRBL restarted in the middle of the job"
 ALARM_UNSEEN = "the ALARM line itself was not seen"
 _UNSEEN_WHY = (f"{ALARM_UNSEEN}, lost or garbled on the wire, so its code and whether the "
                "machine's position was kept cannot be told")
+# The stop's reason when GRBL answers nothing, not even `?`, in mid-job: what a hard or soft
+# limit does (ALARM:1/2: protocol.c's critical loop serves no status until a reset), so with the
+# ALARM line lost on the wire the position may be lost; a board that hung or restarted alike.
+STOPPED_ANSWERING = "GRBL stopped answering"
 POS_TOL_MM = 0.02         # reported vs programmed position: about a step, far less than a stop
 
 
@@ -495,8 +499,10 @@ class GrblStreamer(Streamer):
             now = time.monotonic()
             if msg is None:
                 if self.poll_dt is not None and now - last_rx_t > self.status_timeout:
-                    raise _Stop(f"GRBL stopped answering for {self.status_timeout:g} s",
-                                self._acked_line, reset=True, kind="lost")
+                    raise _Stop(f"{STOPPED_ANSWERING} for {self.status_timeout:g} s (a hard "
+                                "or soft limit alarm halts it so, its ALARM line lost on the "
+                                "wire; or it hung)", self._acked_line, reset=True,
+                                kind="lost")
                 continue
             rx_n += 1
             last_rx_t = now

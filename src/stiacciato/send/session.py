@@ -20,7 +20,7 @@ from .. import profiles as _profiles
 from ..errors import StiacciatoError
 from . import gcode, journal as _journal, resume as _resume
 from .common import Cancel, Controls, PauseFn, ProgressFn, SendResult, SendStopped
-from .grbl import ALARM_UNSEEN, RESTARTED_MID_JOB, GrblStreamer
+from .grbl import ALARM_UNSEEN, RESTARTED_MID_JOB, STOPPED_ANSWERING, GrblStreamer
 from .link import Link, open_link, parse_sim, serial_defaults
 from .marlin import MarlinStreamer
 
@@ -151,6 +151,10 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
             elif RESTARTED_MID_JOB in (state.stop_reason or ""):   # counted from 0 again
                 why = ("the job stopped when GRBL restarted in the middle of it, after which "
                        "the machine counts its position from where the tool stood")
+            elif STOPPED_ANSWERING in (state.stop_reason or ""):   # a limit, a hang: unknown
+                why = ("the job stopped when GRBL stopped answering in the middle of it, as it "
+                       "does in a hard or soft limit alarm whose ALARM line was lost, or when it "
+                       "hangs, so whether the machine's position was kept cannot be told")
             if why and not rehomed:
                 raise StiacciatoError(
                     f"{why}, and a resume would cut in the wrong place: home it "

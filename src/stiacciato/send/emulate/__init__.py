@@ -39,6 +39,7 @@ OPTIONS: dict[str, tuple[tuple[str, ...], str]] = {
     "wait_s": (("marlin",), "seconds"),    # Marlin's NO_TIMEOUTS: `wait` when idle that long
     "alarm_after": (("grbl",), "count"),
     "alarm_lost": (("grbl",), "flag"),
+    "alarm_code": (("grbl",), "count"),    # alarm_after's ALARM:N (1 and 2 answer nothing)
     "stale_status_ack": (("grbl",), "count"),
     "always_garble_n": (("marlin",), "count"),
     "lcd_cancel_after": (("marlin",), "count"),

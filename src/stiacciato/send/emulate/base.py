@@ -31,7 +31,10 @@ class Faults:
     no_ok_after_resend: bool = False      # Marlin: `Resend:` without the `ok` that usually follows
     reset_after: int | None = None        # the controller resets after acknowledging that many lines
     vanish_after: int | None = None       # the port disappears after acknowledging that many lines
-    alarm_after: int | None = None        # GRBL: hard-limit ALARM:1 after that many lines
+    alarm_after: int | None = None        # GRBL: ALARM:<alarm_code> after that many lines
+    # GRBL: which alarm `alarm_after` raises: 1 (a hard limit) or 2 (a soft limit) is critical,
+    # and GRBL then answers nothing, not even `?`, until a reset; 4 or 5 (a probe failed) is not
+    alarm_code: int = 1
     # GRBL: its `ALARM:N` lines never reach the host (lost or garbled on the wire); the state in
     # its status reports still says Alarm
     alarm_lost: bool = False

@@ -4,9 +4,11 @@ Modelled after GRBL 1.1's protocol loop: a 128-byte serial receive ring that *dr
 full (as the AVR's ISR does), an 80-character line buffer, a 15-block planner that blocks the
 parser (and so the `ok`) while full, motion timed from feed rates, real-time commands picked off
 the stream (`?` `!` `~` 0x18), `$` system commands, check mode, alarms, and the error codes a
-real controller answers for unsupported words. M0 is a program pause as in GRBL's gcode.c: the
-planner runs empty, the machine holds (`Hold:0`) and the M0 is acknowledged only after a cycle
-start (`~`); what arrives meanwhile waits in the receive ring. M1 is ignored, as GRBL does.
+real controller answers for unsupported words. A critical alarm (ALARM:1 hard limit, ALARM:2
+soft limit) answers nothing, not even `?`, until a soft reset, as protocol.c's alarm loop does.
+M0 is a program pause as in GRBL's gcode.c: the planner runs empty, the machine holds
+(`Hold:0`) and the M0 is acknowledged only after a cycle start (`~`); what arrives meanwhile
+waits in the receive ring. M1 is ignored, as GRBL does.
 G4 puts nothing in the planner: the parser waits for it to empty, then dwells reporting `Idle`
 with the G4's `ok` still owed, as GRBL 1.1 does. `$I` reports the planner and ring sizes.
 Work coordinates: G54-G59 offsets set with G10 L2/L20 (P0 = the system in use), moves in work
@@ -100,6 +102,7 @@ class GrblEmulator(Emulator):
         self.overruns = 0                 # bytes lost because the ring was full
         self.eeprom_lost = 0              # of those, line bytes that came during an EEPROM write
         self.acks = 0
+        self.status_unanswered = 0        # `?` received in a critical alarm, never answered
         self.spindle = "M5"
         self.settings: dict[int, float] = {10: 2.0 if report_buffer else 1.0, 110: rapid_mm_min}
         self.offsets = {w: [0.0, 0.0, 0.0] for w in range(54, 60)}   # G54-G59, kept in EEPROM
@@ -130,6 +133,9 @@ class GrblEmulator(Emulator):
         self._eeprom_block: Block | None = None  # the block that writes it, queued once done
         self.probing: tuple[float, list[float], list[float] | None] | None = None  # end, stop, hit
         self._stale: str | None = None   # the stale report to send before the next ok
+        # A critical alarm (hard or soft limit, protocol.c): GRBL spins waiting for a reset and
+        # runs nothing else, so `?` goes unanswered and no line is parsed
+        self.critical = False
         if initial:
             self.pos = [0.0, 0.0, 0.0]
         self.units = 21
@@ -288,6 +294,13 @@ class GrblEmulator(Emulator):
     # -- the protocol loop -----------------------------------------------------------------
     def tick(self, now: float) -> float | None:
         wake: list[float] = []
+        if self.critical:
+            # protocol_exec_rt_system's `do {} while (!EXEC_RESET)`: the status flag is set by
+            # each `?` but never served (the loop's comment says otherwise; its body is empty),
+            # and the reset clears it with the ring
+            self.status_unanswered += self.pending_status
+            self.pending_status = 0
+            return None
         self._execute(now, wake)
         while self.pending_status:
             self.pending_status -= 1
@@ -305,6 +318,8 @@ class GrblEmulator(Emulator):
                 break
             if not self._process_line(now):
                 break   # blocked: planner full
+            if self.critical:
+                return None   # the alarm's loop: nothing more is parsed until a reset
             self.parse_ready_at = now + self.parse_time
         self._execute(now, wake)
         return min(wake) if wake else None
@@ -358,8 +373,11 @@ class GrblEmulator(Emulator):
             self.current_end = None
             self.state = "Alarm"
             self.spindle = "M5"
-            self.emit("ALARM:1")
-            self.emit("[MSG:Reset to continue]")
+            self.emit(f"ALARM:{f.alarm_code}")
+            if f.alarm_code in (1, 2):     # EXEC_ALARM_HARD_LIMIT, EXEC_ALARM_SOFT_LIMIT
+                self.emit("[MSG:Reset to continue]")
+                self.critical = True
+                self.events.append("critical")
         if f.reset_after is not None and self.acks == f.reset_after:
             f.reset_after = None
             self.power_on()        # a brown-out, the spindle's noise, a watchdog: a restart
