@@ -3,16 +3,18 @@
 from __future__ import annotations
 
 import os
+import threading
 import time
 
 import pytest
 
 from stiacciato.cli.send import OverrideKeys
-from stiacciato.send import Progress
+from stiacciato.send import Cancel, Progress
 from stiacciato.send.emulate import GrblEmulator
 from stiacciato.send.grbl import OVERRIDES, parse_status
 
-from test_send_support import cnc_lines, grbl, marlin, printer_lines, run, write
+from test_send_support import (TOOL_CHANGE_MSG, cnc_lines, expected, grbl, marlin, printer_lines,
+                               run, tool_change_lines, write)
 
 
 def once(data: bytes):
@@ -116,7 +118,6 @@ def test_an_escape_sequence_cut_by_the_read_is_still_no_key():
             def rest():
                 time.sleep(0.01)
                 os.write(master, b"[A")
-            import threading
             t = threading.Thread(target=rest)
             t.start()
             got = keys()
@@ -181,3 +182,112 @@ def test_a_marlin_send_on_a_terminal_offers_no_keys(tmp_path):
     finally:
         os.close(master)
         os.close(slave)
+
+
+def test_the_resume_key_is_the_cycle_start_and_arrows_are_not():
+    # `~` is GRBL's cycle start (bCNC's and UGS's resume); PgUp (ESC [ 5 ~) ends in one
+    assert OverrideKeys().translate("~") == b"~"
+    assert OverrideKeys().translate("\x1b[5~\x1b[6~\x1b[3~") == b""
+
+
+def test_a_feed_hold_is_resumed_from_the_terminal_s_key(tmp_path):
+    """The machine's feed hold in mid-job (no M0 anywhere): only its own cycle-start button
+    resumed it, the `~` key was filtered out with the other non-override bytes. The key now
+    reaches GRBL once, the job completes, and nothing else changes on the wire."""
+    lines = _moves("G1", 200)
+    path = write(tmp_path, lines)
+    emu = grbl(speed=20.0)
+    shown: list[str] = []
+    master, slave = os.openpty()
+    events: dict[str, int] = {}
+
+    def machine() -> None:
+        end = time.monotonic() + 30
+        while time.monotonic() < end and len(emu.executed) < 20:
+            time.sleep(0.005)
+        with emu._lock:
+            emu.on_byte(0x21)                                  # feed hold on the machine
+            events["held_after"] = len(emu.executed)
+        while time.monotonic() < end and "Hold:0" not in shown:
+            time.sleep(0.005)                                  # the display shows the hold
+        events["executed_in_hold"] = len(emu.executed)
+        os.write(master, b"~")                                 # the operator's key
+
+    cancel = Cancel()
+    timer = threading.Timer(40, lambda: cancel.cancel("timeout (test)"))
+    threading.Thread(target=machine, daemon=True).start()
+    timer.start()
+    try:
+        with OverrideKeys(slave) as keys:
+            res, stop = run(emu, path, "grbl", controls=keys, cancel=cancel, journal=False,
+                            on_progress=lambda p: shown.append(p.state))
+    finally:
+        timer.cancel()
+        os.close(master)
+        os.close(slave)
+    assert stop is None, stop
+    assert res.completed and emu.executed == expected(lines, "grbl")
+    assert events["executed_in_hold"] == events["held_after"]  # it really stood still
+    assert emu.events.index("hold") < emu.events.index("resume")
+    wire = bytes(emu.received).replace(b"?", b"")
+    assert wire.count(b"~") == 1
+    assert wire.replace(b"~", b"") == b"$I\n" + b"".join(x.encode() + b"\n"
+                                                        for x in expected(lines, "grbl"))
+
+
+@pytest.mark.parametrize("report_buffer", [True, False])
+def test_the_resume_key_never_resumes_the_program_pause(tmp_path, report_buffer):
+    """At the file's M0 (a tool change) the key is held back while the machine may stand at the
+    pause: only the prompt resumes it, once; a key hammered all job long adds no `~`."""
+    lines = tool_change_lines(30, 20)
+    path = write(tmp_path, lines)
+    emu = grbl(speed=50.0, report_buffer=report_buffer)
+    asked: list[bytes] = []
+
+    def op(pause) -> bool:
+        asked.append(bytes(emu.received).replace(b"?", b""))
+        return True
+
+    res, stop = run(emu, path, "grbl", controls=lambda: b"~", on_pause=op, journal=False)
+    assert stop is None, stop
+    assert len(asked) == 1 and b"~" not in asked[0]           # none went before the prompt
+    wire = bytes(emu.received).replace(b"?", b"")
+    assert wire == asked[0] + b"~" + wire[len(asked[0]) + 1:].replace(b"~", b"")  # the prompt's
+    assert f"pause at line {lines.index('M0') + 1}: {TOOL_CHANGE_MSG}" in res.messages
+    assert emu.log == expected(lines, "grbl")
+
+
+def test_the_resume_key_is_refused_where_the_hold_may_be_the_pause(tmp_path):
+    """Without Bf and after moves in machine coordinates (G53) the sender cannot tell the M0's
+    hold from a feed hold, so it asks nobody and waits for the machine's cycle start; the key
+    is refused there, once, saying why, and the machine's own button goes on."""
+    lines = tool_change_lines(30, 20)
+    at = lines.index("M5")
+    lines[at + 1:at + 3] = ["G53 G0 Z-1", "G53 G0 X0 Y0"]     # the change's park, in machine XYZ
+    path = write(tmp_path, lines)
+    m0 = lines.index("M0") + 1
+    emu = grbl(speed=50.0, report_buffer=False)
+    said: list[str] = []
+
+    def warned(text: str) -> None:
+        said.append(text)
+        if text.startswith("~ not sent"):
+            def button() -> None:
+                time.sleep(0.3)                                # more polls, more keys
+                with emu._lock:
+                    emu.on_byte(0x7E)                          # the machine's cycle start
+            threading.Thread(target=button, daemon=True).start()
+
+    cancel = Cancel()
+    timer = threading.Timer(40, lambda: cancel.cancel("timeout (test)"))   # fail, not hang
+    timer.start()
+    try:
+        res, stop = run(emu, path, "grbl", controls=lambda: b"~", on_pause=lambda p: True,
+                        on_warning=warned, journal=False, cancel=cancel)
+    finally:
+        timer.cancel()
+    assert stop is None, stop
+    assert said == [f"~ not sent: GRBL may be held at the program pause on line {m0}, which "
+                    "the prompt resumes (or the machine's cycle start)"]
+    assert b"~" not in bytes(emu.received)                     # the key never went
+    assert emu.log == expected(lines, "grbl")

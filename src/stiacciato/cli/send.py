@@ -16,6 +16,7 @@ import click
 from .. import profiles as _profiles
 from ..errors import StiacciatoError
 from ..send import Cancel, Pause, PauseFn, Progress, SendStopped, send_file
+from ..send.grbl import CYCLE_START
 from ..send.session import pick_protocol
 
 # keys -> GRBL override bytes while a job runs: feed +10/-10/100 %, spindle +10/-10/100 %;
@@ -29,7 +30,7 @@ RAPIDS = (0x95, 0x96, 0x97)
 _ESCAPE = re.compile(r"\x1b(?:\[[0-?]*[ -/]*[@-~]?|O.?|.)?", re.DOTALL)
 _UNFINISHED = re.compile(r"\x1b(?:\[[0-?]*[ -/]*|O)?$")
 KEYS_HELP = ("keys (GRBL): + - = feed +10/-10/100 %, ] [ \\ spindle +10/-10/100 %, "
-             "r rapids 100/50/25 %")
+             "r rapids 100/50/25 %, ~ resume a feed hold")
 
 
 def _foreground(fd: int) -> bool:
@@ -79,6 +80,8 @@ class OverrideKeys:
         for k in _ESCAPE.sub("", keys):
             if k in OVERRIDE_KEYS:
                 out.append(OVERRIDE_KEYS[k])
+            elif k == "~":               # cycle start: the streamer sends it only in a hold
+                out += CYCLE_START
             elif k in "rR":
                 self._rapid = (self._rapid + 1) % len(RAPIDS)
                 out.append(RAPIDS[self._rapid])

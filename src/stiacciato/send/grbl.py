@@ -271,6 +271,7 @@ class GrblStreamer(Streamer):
         self._rx_empty = 0           # the most `Bf:` receive-ring bytes free seen: an empty ring
         self._wco: tuple[float, ...] | None = None   # last work offset reported (WCO:)
         self.restarted = False                # the board restarted as the port opened
+        self._key_refused: set[int] = set()   # pauses a `~` key was refused at (warned once)
 
     # -- small helpers ---------------------------------------------------------------------
     def _write(self, data: bytes) -> None:
@@ -419,6 +420,7 @@ class GrblStreamer(Streamer):
         status_n = -1                                # the last status report
         asked_n: int | None = None                   # when the `?` for a `$` line went out
         held_at = -1                                 # item index of the pause already handled
+        resume_asked = False                         # the operator's `~` key, not yet judged
         pauses = self.program.pauses
         pause_pos = _positions_at(items, pauses)     # where the program stands at each pause
         jogs = any(ln.text.startswith("$J=") for ln in items)   # error:9 is GRBL in a jog too
@@ -436,7 +438,13 @@ class GrblStreamer(Streamer):
             if self.cancel.requested:
                 raise _Stop(self.cancel.reason, self._acked_line, kind="cancel")
             if self.controls is not None and not check:
-                wanted = bytes(b for b in self.controls() if b in OVERRIDES)
+                keys = self.controls()
+                wanted = bytes(b for b in keys if b in OVERRIDES)
+                if CYCLE_START[0] in keys:
+                    resume_asked = True
+                if resume_asked and status_n > ack_n:      # judged on a report made since
+                    resume_asked = False                   # the last ok, never a stale one
+                    wanted += self._resume_key(items, pending, held_at, pause_pos)
                 if wanted:                      # realtime: outside the buffer's count
                     self._write(wanted)
             # 1. fill the controller's buffer, unless it is time to let every line be acknowledged
@@ -590,7 +598,7 @@ class GrblStreamer(Streamer):
                     held_at = -1                  # moving again: the hold was not the pause
                 if (not check and st.state == "Hold:0" and pending and pending[0][0] != held_at
                         and items[pending[0][0]].number in pauses
-                        and self._at_pause(st, pause_pos.get(pending[0][0]))):
+                        and self._at_pause(st, pause_pos.get(pending[0][0])) is True):
                     held_at = pending[0][0]
                     # the planner is empty: every line before the M0 has run (without Bf the
                     # 15-block doubt would otherwise stand)
@@ -626,12 +634,13 @@ class GrblStreamer(Streamer):
                 self.overrides = st.overrides
         return st
 
-    def _at_pause(self, st: Status, where: tuple[float | None, ...] | None) -> bool:
-        """Is the planner provably empty in this `Hold:0`, i.e. is it the M0 pause itself?"""
+    def _at_pause(self, st: Status, where: tuple[float | None, ...] | None) -> bool | None:
+        """Is this hold the M0 pause itself (the planner provably empty)? True, False (provably
+        not: blocks still planned, or the tool elsewhere), or None when nothing tells."""
         if st.planner_free is not None:
             return st.planner_free >= self.planner_blocks
         if where is None:
-            return False                  # no Bf and no known position: nothing proves it
+            return None                   # no Bf and no known position: nothing proves it
         if st.wpos is not None:
             rep = st.wpos
         elif st.mpos is not None:
@@ -639,12 +648,35 @@ class GrblStreamer(Streamer):
             off = self._wco or (0.0,) * len(st.mpos)
             rep = tuple(m - o for m, o in zip(st.mpos, off))
         else:
-            return False
+            return None
         known = [(r, w) for r, w in zip(rep, where) if w is not None]
         if not known:
-            return False
+            return None
         # reports are in mm, or in inches with $13=1
         return any(all(abs(r * k - w) <= POS_TOL_MM for r, w in known) for k in (1.0, 25.4))
+
+    def _resume_key(self, items: list[Line], pending: deque, held_at: int,
+                    pause_pos: dict[int, tuple[float | None, ...]]) -> bytes:
+        """The operator's `~` key: GRBL's cycle start, resuming a feed hold or a closed safety
+        door as bCNC's and UGS's resume buttons do; sent only in such a hold, and never when it
+        may be a program pause (M0) the file sent, which only its prompt resumes: a key pressed
+        as the machine stopped there must not skip a tool change."""
+        st = self.status
+        if st is None or st.state.split(":")[0] not in ("Hold", "Door"):
+            return b""
+        for idx, _ in pending:
+            if idx == held_at:
+                return b""                        # that pause's own `~` went a moment ago
+            if items[idx].number not in self.program.pauses:
+                continue
+            if self._at_pause(st, pause_pos.get(idx)) is not False:
+                if idx not in self._key_refused:         # said once a pause, not a poll
+                    self._key_refused.add(idx)
+                    self.warn(f"~ not sent: GRBL may be held at the program pause on line "
+                              f"{items[idx].number}, which the prompt resumes (or the "
+                              "machine's cycle start)")
+                return b""
+        return CYCLE_START
 
     def _lost_line(self, items: list[Line], synced_at: int, i: int, missing: int) -> _Stop:
         """The stop for a line lost on the wire, found with the machine idle and empty.
