@@ -457,6 +457,42 @@ def test_pause_print_on_the_printer_s_display_holds_the_stream_until_it_resumes(
     assert any("//action:pause" in w for w in res.warnings)
 
 
+def test_a_pause_the_firmware_ran_itself_holds_the_stream_until_it_says_resumed(tmp_path):
+    # `//action:paused` (M600, a filament runout: Marlin pauses and resumes by itself) was
+    # ignored and the print streamed on into the paused printer's queue; OctoPrint mirrors it
+    # and holds back until `//action:resumed`
+    lines = printer_lines(300)
+    emu = marlin(faults=Faults(firmware_pause_after=101))
+    res, stop = run(emu, write(tmp_path, lines, "p.gcode"), "marlin")
+    assert stop is None, stop
+    assert emu.lcd_pause_rx == b""                          # not a byte while it was paused
+    assert _file_cmds(emu) == expected(lines, "marlin")
+    assert emu.executed_n[1:] == list(range(1, 301))
+    assert [w for w in res.warnings if "//action:paused" in w] == [
+        "the printer paused itself (//action:paused): nothing more is sent until it resumes"]
+
+
+@pytest.mark.parametrize("action, reason", [
+    ("disconnect", "the printer asked the host to disconnect (//action:disconnect)"),
+    ("poweroff", "the printer was killed (//action:poweroff, Marlin's ACTION_ON_KILL: it "
+                 "halted)")])
+def test_disconnect_and_poweroff_from_the_printer_stop_the_stream(tmp_path, action, reason):
+    # both were ignored: the sender printed on into a printer that had let go of the host or
+    # been killed (its `Error:Printer halted` garbled or lost). After N100 nothing goes but the
+    # heaters-off lines every stop sends.
+    lines = printer_lines(300)
+    path = write(tmp_path, lines, "p.gcode")
+    emu = marlin(faults=Faults(**{f"{action}_after": 101}))
+    res, stop = run(emu, path, "marlin")
+    assert stop is not None and not stop.cancelled
+    assert str(stop).startswith(f"{path}:99: {reason}; heaters off")   # ahead of N100's ok
+    n100 = marlin_frame(100, expected(lines, "marlin")[99])
+    rx = bytes(emu.received)
+    assert rx[rx.index(n100) + len(n100):] == b"M104 S0\nM140 S0\nM107\n"
+    st = jr.read(path.with_name("p.gcode.journal"))
+    assert st.records[-1]["kind"] == "stop" and st.stop_reason == reason
+
+
 def test_a_print_whose_printer_restarted_mid_job_is_never_resumed(tmp_path):
     # `start` in mid-job: the board came up unhomed, at 0, heaters cold. A resume never homes
     # and travels from the position the printer had; on a board that keeps power when the port

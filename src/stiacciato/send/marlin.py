@@ -14,7 +14,8 @@ as any M108 ends the wait, the cancel sequence's included. A Marlin built withou
 EMERGENCY_PARSER has no M0/M1 (`echo:Unknown command: "M0"`, then `ok`): the streamer then
 pauses by itself, an M400 first so that the moves before it have run. The printer's display
 is obeyed as OctoPrint obeys it: `//action:cancel` stops the print, `//action:pause` holds the
-stream until `//action:resume`.
+stream until `//action:resume`, `//action:paused` (the firmware pausing itself) until
+`//action:resumed`, and `//action:disconnect` or `//action:poweroff` (killed) stop it.
 """
 
 from __future__ import annotations
@@ -49,7 +50,11 @@ _FATAL = ("halted", "kill", "stopped", "mintemp", "maxtemp", "thermal", "heating
 # MarlinUI::abort_print only prints `//action:cancel` for a print streamed from a host (and
 # pause_print only `//action:pause`, without PARK_HEAD_ON_PAUSE or an SD card): the firmware
 # runs on whatever it is sent, so a host that ignores them prints on after "Stop print".
+# `disconnect` and `poweroff` (ACTION_ON_KILL: the printer was killed) stop the print, as
+# OctoPrint lets go of a printer that says disconnect; `paused`/`resumed` are the firmware's
+# own pause (M600, a filament runout), which OctoPrint mirrors: held back until it resumes.
 _ACTION = re.compile(r"^//\s*action:\s*(\w+)", re.IGNORECASE)
+_PAUSED_BY = {"pause": "asked to pause from its display", "paused": "paused itself"}
 _UNKNOWN = re.compile(r'^echo:\s*unknown command:\s*"?\s*M0*[01](?![0-9.])', re.IGNORECASE)
 _NOT_FATAL = ("last line", "checksum", "line number", "expected line", "format error",
               "unknown command", "volume.init", "openroot", "workdir", "open failed",
@@ -287,13 +292,19 @@ class MarlinStreamer(Streamer):
                 if what == "cancel":
                     raise _Stop("the printer cancelled the print from its display "
                                 "(//action:cancel)", self._acked_line, kind="printer")
-                if what == "pause" and not lcd_paused:
+                if what == "disconnect":
+                    raise _Stop("the printer asked the host to disconnect "
+                                "(//action:disconnect)", self._acked_line)
+                if what == "poweroff":
+                    raise _Stop("the printer was killed (//action:poweroff, Marlin's "
+                                "ACTION_ON_KILL: it halted)", self._acked_line, kind="error")
+                if what in ("pause", "paused") and not lcd_paused:
                     lcd_paused = True
-                    self.warn("the printer asked to pause from its display (//action:pause): "
-                              "nothing more is sent until it says resume")
-                    self.progress.message = "paused from the printer's display"
+                    self.warn(f"the printer {_PAUSED_BY[what]} ({msg.strip()}): nothing more "
+                              "is sent until it resumes")
+                    self.progress.message = f"paused: the printer {_PAUSED_BY[what]}"
                     self._emit(force=True)
-                elif what == "resume" and lcd_paused:
+                elif what in ("resume", "resumed") and lcd_paused:
                     lcd_paused = False
                     self.progress.message = None
                 continue

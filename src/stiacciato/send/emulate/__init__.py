@@ -44,6 +44,9 @@ OPTIONS: dict[str, tuple[tuple[str, ...], str]] = {
     "always_garble_n": (("marlin",), "count"),
     "lcd_cancel_after": (("marlin",), "count"),
     "lcd_pause_after": (("marlin",), "count"),
+    "firmware_pause_after": (("marlin",), "count"),   # //action:paused, then resumed
+    "disconnect_after": (("marlin",), "count"),       # //action:disconnect
+    "poweroff_after": (("marlin",), "count"),         # //action:poweroff (killed)
     "no_ok_after_resend": (("marlin",), "flag"),
     "resume_continue": (("marlin",), "flag"),   # 0: a Marlin without M0/M1 (no display, no
                                                 # EMERGENCY_PARSER)

@@ -47,6 +47,14 @@ class Faults:
     # many lines are acknowledged; the firmware itself runs on whatever it is sent
     lcd_cancel_after: int | None = None
     lcd_pause_after: int | None = None
+    # Marlin pausing itself (M600, a filament runout: ADVANCED_PAUSE_FEATURE) at that many lines
+    # acknowledged: `//action:paused`, then `//action:resumed` LCD_PAUSE_S later; the host only
+    # mirrors it (OctoPrint sends nothing, and holds its stream back meanwhile)
+    firmware_pause_after: int | None = None
+    # Marlin: `//action:disconnect` (the printer lets go of the host) or `//action:poweroff`
+    # (ACTION_ON_KILL, sent when the printer is killed) as that many lines are acknowledged
+    disconnect_after: int | None = None
+    poweroff_after: int | None = None
     # the n-th `ok` sent arrives with a NUL byte ahead of it, as boards on a Pi's GPIO UART and
     # some USB adapters send them (OctoPrint #1770, Prusa-Firmware #2686)
     nul_before_ok: int | None = None

@@ -67,6 +67,8 @@ class MarlinEmulator(Emulator):
         self.max_queue = 0
         self.killed = False
         self.lcd_resume_at: float | None = None  # the display's paused print resumes then
+        self.lcd_resume_word = "resume"          # ... saying so: `resume`, or `resumed` after
+                                                 # a pause the firmware ran itself
         self.lcd_pause_rx: bytes | None = None   # what the host sent while it was paused
         self._lcd_pause_from = 0
         self.temp = {"T": ROOM_C, "B": ROOM_C}
@@ -171,7 +173,7 @@ class MarlinEmulator(Emulator):
         if self.lcd_resume_at is not None and now >= self.lcd_resume_at:
             self.lcd_resume_at = None
             self.lcd_pause_rx = bytes(self.received[self._lcd_pause_from:])
-            self.emit("//action:resume")
+            self.emit(f"//action:{self.lcd_resume_word}")
         if self.wait_heater is not None:
             h = self.wait_heater
             if now >= self.next_temp_report:
@@ -280,10 +282,16 @@ class MarlinEmulator(Emulator):
         # printed here just ahead of the ok so that the host has it before it could send more
         if f.lcd_cancel_after is not None and self.acks == f.lcd_cancel_after:
             self.emit("//action:cancel")
-        if f.lcd_pause_after is not None and self.acks == f.lcd_pause_after:
-            self.emit("//action:pause")
-            self.lcd_resume_at = now + LCD_PAUSE_S
-            self._lcd_pause_from = len(self.received)
+        for after, pause, resume in ((f.lcd_pause_after, "pause", "resume"),
+                                     (f.firmware_pause_after, "paused", "resumed")):
+            if after is not None and self.acks == after:
+                self.emit(f"//action:{pause}")
+                self.lcd_resume_at = now + LCD_PAUSE_S
+                self.lcd_resume_word = resume
+                self._lcd_pause_from = len(self.received)
+        for after, action in ((f.disconnect_after, "disconnect"), (f.poweroff_after, "poweroff")):
+            if after is not None and self.acks == after:
+                self.emit(f"//action:{action}")
         if head == "M105":
             self.emit("ok " + self._temps())
         elif head == "M114":
