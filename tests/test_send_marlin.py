@@ -527,17 +527,21 @@ def test_a_nul_byte_before_an_ok_is_line_noise_not_a_lost_ok(tmp_path):
     assert not res.warnings
 
 
-def test_wait_with_a_line_in_flight_probes_for_the_lost_ok_at_its_second_wait(tmp_path):
+@pytest.mark.parametrize("temps_on_ok", [True, False])
+def test_wait_with_a_line_in_flight_probes_for_the_lost_ok_at_its_second_wait(tmp_path,
+                                                                              temps_on_ok):
     # N99's `ok` is lost on the wire (ok 1 is our M110's). Marlin with NO_TIMEOUTS then says
     # `wait`: its queue is empty, it has nothing to do, while the sender still has N99 in
     # flight. That is the lost ok, as OctoPrint reads it (supportWait): the numbered M105 goes
     # out at the second `wait` (the first may have crossed a line on the wire), its `ok T:…`
     # credits N99, and the job goes on; nothing is sent twice. It
     # used to be logged and the job sat out the silence timeout (10 s; here 600, so only the
-    # `wait` can recover it before the guard cancels).
+    # `wait` can recover it before the guard cancels). A firmware that answers M105 with a bare
+    # `ok` (`temps_on_ok=False`) leaves the probe owed, its ok gone to N99: two more `wait`s
+    # say so, and the probe is given up on; that too sat out the 10 s.
     # 1 s, Marlin's own example value (NO_TIMEOUTS 1000)
     lines = printer_lines(200)
-    emu = marlin(wait_s=1.0, faults=Faults(drop_ok=100))
+    emu = marlin(wait_s=1.0, temps_on_ok=temps_on_ok, faults=Faults(drop_ok=100))
     res, stop = _run_or_give_up(emu, write(tmp_path, lines, "p.gcode"), {"timeout_s": 600.0})
     assert stop is None, stop
     cmds = expected(lines, "marlin")
@@ -546,7 +550,11 @@ def test_wait_with_a_line_in_flight_probes_for_the_lost_ok_at_its_second_wait(tm
         + marlin_frame(100, "M105")
         + b"".join(marlin_frame(i, t) for i, t in enumerate(cmds[99:], 101)))
     assert res.completed and res.lines_acked == 200
-    assert any("'wait'" in w and "sent N100 M105" in w for w in res.warnings), res.warnings
+    assert res.warnings == [
+        "'wait' from the printer (its queue empty) with N99 unanswered; sent N100 M105",
+        "1 'ok'(s) lost on the wire before N100 M105; going on" if temps_on_ok else
+        "an 'ok' was lost on the wire (N100 M105 unanswered and the printer's queue empty: "
+        "'wait'); going on"]
     assert jr.read(res.journal).finished
 
 

@@ -269,14 +269,10 @@ class MarlinStreamer(Streamer):
                                     f"{inflight[0].line.number or 'N' + str(inflight[0].n)})",
                                     self._acked_line, kind="lost")
                     if len(inflight) == 1 and inflight[0].line == _PROBE:
-                        # only a probe or poll is owed: the ok it drew went to the line before
-                        # it, whose own ok was lost on the wire (a firmware that answers M105
-                        # without the temperatures on its ok). Had the probe itself been lost,
-                        # the next line draws a Resend for it.
-                        probe = inflight.popleft()
-                        self.warn(f"an 'ok' was lost on the wire (no answer to "
-                                  f"N{probe.n} M105 for {self.timeout:g} s); "
-                                  "going on")
+                        # only a probe or poll is owed (a firmware that answers M105 without
+                        # the temperatures on its ok)
+                        self._drop_probe(inflight, f"no answer to N{inflight[0].n} M105 for "
+                                         f"{self.timeout:g} s")
                         deadline = now + self.timeout
                         continue
                     # A line may have been lost on the wire: a numbered M105 makes the firmware
@@ -417,11 +413,19 @@ class MarlinStreamer(Streamer):
                 # that one crosses the next line on the wire. So the probe goes at the second
                 # `wait` with the same line at the head (Marlin repeats it every NO_TIMEOUTS):
                 # a Resend if the line was lost, its ok credited if the ok was. Never a second
-                # probe, nor the line again.
-                if inflight and resend_at is None and not any(s.line is _PROBE for s in inflight):
+                # probe, nor the line again. With the probe alone left owed, two `wait`s are
+                # its answer gone to the line before it: a firmware that answers M105 with a
+                # bare `ok` (the temperatures on a line before it) gives no other sign, and
+                # the job sat out the silence's 10 s.
+                if inflight and resend_at is None:
                     head = inflight[0].n
                     waited = (head, waited[1] + 1 if waited[0] == head else 1)
-                    if waited[1] >= 2:
+                    probe_only = len(inflight) == 1 and inflight[0].line is _PROBE
+                    if waited[1] >= 2 and probe_only:
+                        self._drop_probe(inflight, f"N{head} M105 unanswered and the printer's "
+                                         "queue empty: 'wait'")
+                        deadline = now + self.timeout
+                    elif waited[1] >= 2 and not any(s.line is _PROBE for s in inflight):
                         self._probe(inflight, f"'wait' from the printer (its queue empty) with "
                                     f"N{head} unanswered")
                         deadline = now + self.timeout
@@ -458,6 +462,13 @@ class MarlinStreamer(Streamer):
                           "itself, once an M400 has let the moves before it run; "
                           "resume from here, not from the printer")
             self.messages.append(msg)
+
+    def _drop_probe(self, inflight: deque[_Sent], why: str) -> None:
+        """Only the probe (or a temperature poll) is owed, its `ok` credited to the line before
+        it, whose own ok was lost: given up on. Had the probe itself been lost, the next line
+        draws a Resend for it."""
+        inflight.popleft()
+        self.warn(f"an 'ok' was lost on the wire ({why}); going on")
 
     def _probe(self, inflight: deque[_Sent], why: str) -> None:
         """A numbered M105 behind what is in flight: the firmware answers it (an ok lost before

@@ -37,6 +37,7 @@ OPTIONS: dict[str, tuple[tuple[str, ...], str]] = {
     "nul_before_ok": (_BOTH, "count"),
     "drop_ok": (_BOTH, "count"),
     "wait_s": (("marlin",), "seconds"),    # Marlin's NO_TIMEOUTS: `wait` when idle that long
+    "temps_on_ok": (("marlin",), "flag"),  # 0: M105's temperatures before a bare `ok`
     "alarm_after": (("grbl",), "count"),
     "alarm_lost": (("grbl",), "flag"),
     "alarm_code": (("grbl",), "count"),    # alarm_after's ALARM:N (1 and 2 answer nothing)

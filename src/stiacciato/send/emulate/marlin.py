@@ -49,7 +49,7 @@ class MarlinEmulator(Emulator):
                  heat_rate_c_s: float = 2.0, baud: int | None = None, latency_s: float = 0.0,
                  faults: Faults | None = None, reset_on_open: bool = True,
                  home_s: float = 3.0, resume_continue: bool = True,
-                 wait_s: float | None = None) -> None:
+                 wait_s: float | None = None, temps_on_ok: bool = True) -> None:
         super().__init__(baud=baud, latency_s=latency_s, faults=faults, reset_on_open=reset_on_open)
         self.speed = speed
         self.bufsize = bufsize
@@ -58,6 +58,8 @@ class MarlinEmulator(Emulator):
         self.home_time = home_s / speed
         self.resume_continue = resume_continue   # HAS_RESUME_CONTINUE: M0/M1 exist
         self.wait_s = wait_s or None             # NO_TIMEOUTS (off by default, as in Marlin)
+        # False: M105 answered as some firmwares do, the temperatures on a line before a bare ok
+        self.temps_on_ok = temps_on_ok
         self.log: list[str] = []                 # accepted commands, in order
         self.executed: list[str] = []            # commands finished, in order
         self.executed_n: list[int | None] = []
@@ -292,7 +294,10 @@ class MarlinEmulator(Emulator):
         for after, action in ((f.disconnect_after, "disconnect"), (f.poweroff_after, "poweroff")):
             if after is not None and self.acks == after:
                 self.emit(f"//action:{action}")
-        if head == "M105":
+        if head == "M105" and not self.temps_on_ok:
+            self.emit(self._temps())
+            self.emit("ok")
+        elif head == "M105":
             self.emit("ok " + self._temps())
         elif head == "M114":
             x, y, z = self.pos
