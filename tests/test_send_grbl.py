@@ -15,7 +15,7 @@ from stiacciato.send import journal as jr
 from stiacciato.send.grbl import ERRORS
 
 from test_send_support import (HEADER_THEN_CUT, Faults, cnc_lines, expected, grbl, run,
-                               stopped_in_header, write)
+                               run_or_give_up, stopped_in_header, write)
 
 
 def _truthful(emu, lines: list[str], complete: int) -> None:
@@ -195,15 +195,8 @@ def test_a_lost_line_stops_the_job_at_the_next_sync_and_the_journal_keeps_what_r
 
 
 def _stop_or_give_up(emu, path, **kw):
-    """The stop of a run expected to stop by itself; one still waiting after 20 s is cancelled
-    (and fails here) rather than hang the suite."""
-    cancel = Cancel()
-    timer = threading.Timer(20.0, cancel.cancel)
-    timer.start()
-    try:
-        _, stop = run(emu, path, "grbl", cancel=cancel, options={"stall_s": 0.3}, **kw)
-    finally:
-        timer.cancel()
+    """The stop of a run expected to stop by itself (one still waiting after 20 s fails)."""
+    _, stop = run_or_give_up(emu, path, "grbl", options={"stall_s": 0.3}, **kw)
     assert stop is not None and not stop.cancelled, stop
     return stop
 

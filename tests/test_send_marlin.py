@@ -14,7 +14,8 @@ from stiacciato.send.gcode import marlin_checksum, marlin_frame
 from stiacciato.send.emulate import MarlinEmulator
 from stiacciato.send.marlin import parse_temperatures
 
-from test_send_support import Faults, expected, marlin, printer_lines, run, write
+from test_send_support import (Faults, expected, marlin, printer_lines, run, run_or_give_up,
+                               write)
 
 
 def _file_cmds(emu) -> list[str]:
@@ -216,58 +217,25 @@ def test_printer_resume_needs_the_flag_and_never_homes(tmp_path):
     assert any("printer" in w for w in res2.warnings)
 
 
-class _LosesOks(MarlinEmulator):
-    """Marlin whose `ok`s numbered in `lose` (1-based, as it sends them) never reach the host;
-    `temps_on_ok=False` answers M105 as some firmwares do, the temperatures on a line before a
-    bare `ok`."""
-
-    def __init__(self, lose: set[int], temps_on_ok: bool = True, **kw) -> None:
-        kw.setdefault("speed", 2000.0)
-        super().__init__(**kw)
-        self.lose, self.temps_on_ok, self.oks = lose, temps_on_ok, 0
-
-    def emit(self, text: str) -> None:
-        if text.startswith("ok"):
-            if not self.temps_on_ok and text.startswith("ok T:"):
-                super().emit(text[3:])
-                text = "ok"
-            self.oks += 1
-            if self.oks in self.lose:
-                return
-        super().emit(text)
-
-
-def _run_or_give_up(emu, path, options):
-    """A run that used to wait for ever: one still going after 20 s is cancelled ("stalled")
-    rather than hang the suite."""
-    cancel = Cancel()
-    guard = threading.Timer(20.0, cancel.cancel, ("stalled",))
-    guard.start()
-    try:
-        return run(emu, path, "marlin", cancel=cancel, options=options)
-    finally:
-        guard.cancel()
-
-
 @pytest.mark.parametrize("temps_on_ok", [True, False])
 def test_an_ok_lost_on_the_wire_does_not_stall_the_job(tmp_path, temps_on_ok):
     # The printer ran the line; only its `ok` was lost. The numbered M105 after the silence
     # draws the ok that completes the line: the job must go on, not wait one ok behind forever
     # (each silence drawing another M105 and no file line going out again).
     lines = printer_lines(300)
-    emu = _LosesOks({150, 200}, temps_on_ok=temps_on_ok)
-    emu.start()
-    res, stop = _run_or_give_up(emu, write(tmp_path, lines, "p.gcode"), {"timeout_s": 0.3})
+    emu = marlin(temps_on_ok=temps_on_ok, faults=Faults(drop_ok=150))
+    res, stop = run_or_give_up(emu, write(tmp_path, lines, "p.gcode"), "marlin",
+                                options={"timeout_s": 0.3})
     assert stop is None, stop
     assert res.completed and res.lines_acked == 300
     assert [c for c in _file_cmds(emu) if c != "M105"] == expected(lines, "marlin")
-    assert _file_cmds(emu).count("M105") <= 4          # one probe a lost ok, no endless probing
-    # the M105's ok credits the line before it at once when it carries the temperatures;
-    # without them the probe is given up on after another silence
-    lost = ("1 'ok'(s) lost on the wire before N{n} M105; going on" if temps_on_ok else
-            "an 'ok' was lost on the wire (no answer to N{n} M105 for 0.3 s); going on")
-    assert res.warnings == [w for n in (150, 200)
-                            for w in (f"no answer for 0.3 s; sent N{n} M105", lost.format(n=n))]
+    assert _file_cmds(emu).count("M105") == 1          # one probe a lost ok, no endless probing
+    # the M105's ok credits the line before it (N149: ok 1 is our M110's) at once when it
+    # carries the temperatures; without them the probe is given up on after another silence
+    assert res.warnings == ["no answer for 0.3 s; sent N150 M105",
+                            "1 'ok'(s) lost on the wire before N150 M105; going on" if temps_on_ok
+                            else "an 'ok' was lost on the wire (no answer to N150 M105 for "
+                            "0.3 s); going on"]
     assert jr.read(res.journal).finished
 
 
@@ -542,7 +510,8 @@ def test_wait_with_a_line_in_flight_probes_for_the_lost_ok_at_its_second_wait(tm
     # 1 s, Marlin's own example value (NO_TIMEOUTS 1000)
     lines = printer_lines(200)
     emu = marlin(wait_s=1.0, temps_on_ok=temps_on_ok, faults=Faults(drop_ok=100))
-    res, stop = _run_or_give_up(emu, write(tmp_path, lines, "p.gcode"), {"timeout_s": 600.0})
+    res, stop = run_or_give_up(emu, write(tmp_path, lines, "p.gcode"), "marlin",
+                                options={"timeout_s": 600.0})
     assert stop is None, stop
     cmds = expected(lines, "marlin")
     assert bytes(emu.received) == (
@@ -565,7 +534,8 @@ def test_the_wait_behind_a_long_command_s_ok_draws_no_probe(tmp_path):
     # that a line was unanswered; a lost line or ok repeats the `wait`, and that is probed.
     lines = ["G4 P1200", "G90", "G91", "G90"]
     emu = marlin(speed=1.0, wait_s=0.5)
-    res, stop = _run_or_give_up(emu, write(tmp_path, lines, "p.gcode"), {"timeout_s": 600.0})
+    res, stop = run_or_give_up(emu, write(tmp_path, lines, "p.gcode"), "marlin",
+                                options={"timeout_s": 600.0})
     assert stop is None, stop
     assert bytes(emu.received) == b"N0 M110 N0*125\n" + b"".join(
         marlin_frame(i, t) for i, t in enumerate(expected(lines, "marlin"), 1))

@@ -9,12 +9,12 @@ import time
 import pytest
 
 from stiacciato.cli.send import OverrideKeys
-from stiacciato.send import Cancel, Progress
+from stiacciato.send import Progress
 from stiacciato.send.emulate import GrblEmulator
 from stiacciato.send.grbl import OVERRIDES, parse_status
 
 from test_send_support import (TOOL_CHANGE_MSG, cnc_lines, expected, grbl, marlin, printer_lines,
-                               run, tool_change_lines, write)
+                               run, run_or_give_up, tool_change_lines, write)
 
 
 def once(data: bytes):
@@ -213,16 +213,12 @@ def test_a_feed_hold_is_resumed_from_the_terminal_s_key(tmp_path):
         events["executed_in_hold"] = len(emu.executed)
         os.write(master, b"~")                                 # the operator's key
 
-    cancel = Cancel()
-    timer = threading.Timer(40, lambda: cancel.cancel("timeout (test)"))
     threading.Thread(target=machine, daemon=True).start()
-    timer.start()
     try:
         with OverrideKeys(slave) as keys:
-            res, stop = run(emu, path, "grbl", controls=keys, cancel=cancel, journal=False,
-                            on_progress=lambda p: shown.append(p.state))
+            res, stop = run_or_give_up(emu, path, "grbl", 40.0, controls=keys, journal=False,
+                                       on_progress=lambda p: shown.append(p.state))
     finally:
-        timer.cancel()
         os.close(master)
         os.close(slave)
     assert stop is None, stop
@@ -278,14 +274,8 @@ def test_the_resume_key_is_refused_where_the_hold_may_be_the_pause(tmp_path):
                     emu.on_byte(0x7E)                          # the machine's cycle start
             threading.Thread(target=button, daemon=True).start()
 
-    cancel = Cancel()
-    timer = threading.Timer(40, lambda: cancel.cancel("timeout (test)"))   # fail, not hang
-    timer.start()
-    try:
-        res, stop = run(emu, path, "grbl", controls=lambda: b"~", on_pause=lambda p: True,
-                        on_warning=warned, journal=False, cancel=cancel)
-    finally:
-        timer.cancel()
+    res, stop = run_or_give_up(emu, path, "grbl", 40.0, controls=lambda: b"~",
+                               on_pause=lambda p: True, on_warning=warned, journal=False)
     assert stop is None, stop
     assert said == [f"~ not sent: GRBL may be held at the program pause on line {m0}, which "
                     "the prompt resumes (or the machine's cycle start)"]

@@ -14,7 +14,7 @@ from stiacciato.send import journal as jr
 from stiacciato.send.gcode import load, marlin_frame
 
 from test_send_support import (TOOL_CHANGE_MSG, expected, grbl, marlin, printer_lines, run,
-                               tool_change_lines, write)
+                               run_or_give_up, tool_change_lines, write)
 
 
 def _m0_line(lines: list[str]) -> int:
@@ -242,13 +242,7 @@ def test_grbl_a_feed_hold_before_the_m0_is_not_the_pause(tmp_path, report_buffer
             emu.on_byte(0x7E)                              # the machine's cycle-start button
 
     threading.Thread(target=operator, daemon=True).start()
-    cancel = Cancel()
-    timer = threading.Timer(40, lambda: cancel.cancel("timeout (test)"))
-    timer.start()
-    try:
-        res, stop = run(emu, path, "grbl", on_pause=op, cancel=cancel, journal=False)
-    finally:
-        timer.cancel()
+    res, stop = run_or_give_up(emu, path, "grbl", 40.0, on_pause=op, journal=False)
     assert stop is None, stop
     assert held["planner"] > 0 and held["calls"] == [] and held["tildes"] == 0
     assert calls == [("hold", 0)]                          # at the real M0, once

@@ -127,5 +127,20 @@ def run(emu, path: Path, protocol: str, **kw: Any):
         emu.stop()
 
 
+def run_or_give_up(emu, path: Path, protocol: str, after_s: float = 20.0, **kw: Any):
+    """`run` for a job that used to wait for ever: one still going after `after_s` is cancelled
+    ("stalled", and so fails its test) rather than hang the suite."""
+    import threading
+
+    from stiacciato.send import Cancel
+    cancel = Cancel()
+    guard = threading.Timer(after_s, cancel.cancel, ("stalled",))
+    guard.start()
+    try:
+        return run(emu, path, protocol, cancel=cancel, **kw)
+    finally:
+        guard.cancel()
+
+
 __all__ = ["Faults", "HEADER_THEN_CUT", "stopped_in_header", "TOOL_CHANGE_MSG", "cnc_lines", "printer_lines", "tool_change_lines",
-           "write", "expected", "grbl", "marlin", "run"]
+           "write", "expected", "grbl", "marlin", "run", "run_or_give_up"]
