@@ -12,7 +12,7 @@ import pytest
 from stiacciato.errors import StiacciatoError
 from stiacciato.send import Cancel, send_file
 from stiacciato.send import journal as jr
-from stiacciato.send.grbl import ERRORS
+from stiacciato.send.grbl_messages import ERRORS
 
 from test_send_support import (HEADER_THEN_CUT, Faults, cnc_lines, expected, grbl, run,
                                run_or_give_up, stopped_in_header, write)
@@ -484,7 +484,8 @@ def test_complete_trails_the_acknowledged_line_by_what_may_be_planned_and_two_li
     from collections import deque
 
     from stiacciato.send import gcode as gc
-    from stiacciato.send.grbl import GrblStreamer, Status
+    from stiacciato.send.grbl import GrblStreamer
+    from stiacciato.send.grbl_messages import Status
 
     prog = gc.load(write(tmp_path, [f"G1 X{i} F600" for i in range(1, 41)]), "grbl")
     for st, sync, done in ((None, 40, 13), (Status("Run"), 40, 13),

@@ -11,7 +11,7 @@ import pytest
 from stiacciato.cli.send import OverrideKeys
 from stiacciato.send import Progress
 from stiacciato.send.emulate import GrblEmulator
-from stiacciato.send.grbl import OVERRIDES, parse_status
+from stiacciato.send.grbl_messages import OVERRIDES, parse_status
 
 from test_send_support import (TOOL_CHANGE_MSG, cnc_lines, expected, grbl, marlin, printer_lines,
                                run, run_or_give_up, tool_change_lines, write)

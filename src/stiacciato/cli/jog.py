@@ -15,7 +15,7 @@ import click
 from ..errors import StiacciatoError
 from ..send import jog
 from ..send.jog import ESCAPES, MAX_Z_MM, Jogger, console
-from ..send.grbl import KEEP_ZERO, moved_zero
+from ..send.grbl_messages import KEEP_ZERO, moved_zero
 from ..send.link import open_link
 
 _PAIR = re.compile(r"^\s*([XYZxyz])\s*=?\s*([-+]?(\d+\.?\d*|\.\d+))\s*$")

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 from .. import profiles as _profiles
 from ..errors import StiacciatoError
-from .grbl import Status, alarm_text, await_banner, code_of, error_text, parse_status
+from .grbl_messages import Status, alarm_text, await_banner, code_of, error_text, parse_status
 from .link import Link, parse_sim, serial_defaults
 
 JOG_CANCEL = b"\x85"
