@@ -8,7 +8,6 @@ jogger needs GRBL's words, not the character-counting that sends a file.
 from __future__ import annotations
 
 import re
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -94,7 +93,6 @@ class Status:
     line: int | None = None
     overrides: tuple[int, ...] | None = None    # feed, rapid, spindle %: sent now and then
     pins: str = ""                     # input pins active (Pn:), e.g. "P" for the probe
-    t: float = 0.0
 
 
 _STATUS = re.compile(r"^<(.*)>$")
@@ -106,7 +104,7 @@ def parse_status(text: str) -> Status | None:
     if not m:
         return None
     fields = m.group(1).split("|")
-    st = Status(fields[0], t=time.monotonic())
+    st = Status(fields[0])
     for f in fields[1:]:
         key, _, val = f.partition(":")
         try:
