@@ -363,6 +363,8 @@ def test_a_resume_after_an_alarm_that_loses_the_position_needs_rehomed(tmp_path)
     path = write(tmp_path, lines)
     res, stop = run(grbl(speed=50.0, faults=Faults(alarm_after=150)), path, "grbl")
     assert stop is not None and "ALARM:1" in str(stop)
+    assert "home it or zero it again, then resume with --resume --rehomed (it goes on " \
+        "after line" in str(stop)                  # the stop names the resume that will go
     with pytest.raises(StiacciatoError, match=r"stopped on GRBL ALARM:1, after which the "
                        r"machine's position is likely lost.*--home.*--rehomed") as err:
         run(grbl(speed=50.0), path, "grbl", resume=True)
@@ -392,6 +394,8 @@ def test_an_error_stop_holds_before_the_reset_so_the_position_is_kept(tmp_path):
     assert stop is not None and "error:" in str(stop)
     assert emu.state != "Alarm" and "ALARM:3" not in str(stop)
     assert emu.events.index("hold") < emu.events.index("reset")
+    assert "resume with --resume (it goes on after line" in str(stop)
+    assert "--rehomed" not in str(stop)
     res, stop = run(grbl(speed=50.0), path, "grbl", resume=True)
     assert stop is None and res.completed
 
@@ -423,6 +427,7 @@ def test_a_resume_after_grbl_restarted_mid_job_needs_rehomed(tmp_path):
     res, stop = run(emu, path, "grbl")
     assert stop is not None and "restarted in the middle of the job" in str(stop)
     assert emu.events.count("boot") == 2                       # on open, and in mid-job
+    assert "then resume with --resume --rehomed" in str(stop)
     _resume_needs_rehomed(path, r"stopped when GRBL restarted in the middle of it, after which "
                           r"the machine counts its position from where the tool stood, and a "
                           r"resume would cut in the wrong place.*--home.*--rehomed")
@@ -560,6 +565,7 @@ def test_a_hard_limit_whose_alarm_line_was_lost_stops_as_silence_and_resumes_onl
     assert emu.errors == []                             # nothing parsed after the alarm: no error:9
     assert emu.log == expected(lines, "grbl")[:149]     # $I and 149 lines acknowledged
     assert str(stop).startswith(f"{path}:149: GRBL stopped answering for 5 s")
+    assert "then resume with --resume --rehomed" in str(stop)
     sent = bytes(emu.received).replace(b"?", b"")
     head, tail = sent[:sent.index(b"!")], sent[sent.index(b"!"):]
     assert tail == b"!\x18"                             # the hold, the reset; nothing more

@@ -63,6 +63,27 @@ STOPPED_ANSWERING = "GRBL stopped answering"
 POS_TOL_MM = 0.02         # reported vs programmed position: about a step, far less than a stop
 
 
+def position_doubt(reason: str | None) -> str | None:
+    """Why a job that stopped for `reason` may have lost the machine's position (so a resume
+    must wait for homing, `--rehomed`), or None where the position was kept."""
+    reason = reason or ""
+    lost = re.search(r"ALARM:([13])\b", reason)
+    if lost:          # a hard limit or a reset in motion: steps may be lost
+        return (f"the job stopped on GRBL ALARM:{lost.group(1)}, after which the machine's "
+                "position is likely lost")
+    if ALARM_UNSEEN in reason:                 # its code, maybe 1 or 3, unknown
+        return ("the job stopped on a GRBL alarm whose ALARM line was not seen, so whether "
+                "the machine's position was kept cannot be told")
+    if RESTARTED_MID_JOB in reason:            # counted from 0 again
+        return ("the job stopped when GRBL restarted in the middle of it, after which the "
+                "machine counts its position from where the tool stood")
+    if STOPPED_ANSWERING in reason:            # a limit, a hang: unknown
+        return ("the job stopped when GRBL stopped answering in the middle of it, as it does "
+                "in a hard or soft limit alarm whose ALARM line was lost, or when it hangs, "
+                "so whether the machine's position was kept cannot be told")
+    return None
+
+
 class _Stop(Exception):
     """Internal: leave the stream loop, then clean up and raise SendStopped."""
 
@@ -598,7 +619,9 @@ class GrblStreamer(Streamer):
         res = self.result(False, stop.reason)
         where = f"lines up to {self._complete} are complete"
         if self.journal and self.journal.failed is None:
-            where += f"; journal {self.journal.path.name}, resume with --resume (" + (
+            how = ("home it or zero it again, then resume with --resume --rehomed"
+                   if position_doubt(stop.reason) else "resume with --resume")
+            where += f"; journal {self.journal.path.name}, {how} (" + (
                 f"it goes on after line {self._complete})" if self._complete
                 else "it starts from the beginning)")
         text = "; ".join([stop.reason] + [n for n in notes if n] + [where])

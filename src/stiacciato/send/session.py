@@ -8,7 +8,6 @@ the journal saying where).
 from __future__ import annotations
 
 import math
-import re
 
 import signal
 import threading
@@ -20,7 +19,7 @@ from .. import profiles as _profiles
 from ..errors import StiacciatoError
 from . import gcode, journal as _journal, resume as _resume
 from .common import Cancel, Controls, PauseFn, ProgressFn, SendResult, SendStopped
-from .grbl import ALARM_UNSEEN, RESTARTED_MID_JOB, STOPPED_ANSWERING, GrblStreamer
+from .grbl import GrblStreamer, position_doubt
 from .link import Link, open_link, parse_sim, serial_defaults
 from .marlin import MarlinStreamer
 
@@ -140,21 +139,7 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
             spinup = cnc.spinup_s if cnc else _profiles.DEFAULT_SPINUP_S
             pre = _resume.cnc_preamble(program, floor, safe_z_mm, plunge, spinup) \
                 if floor > 0 else []
-            lost = re.search(r"ALARM:([13])\b", state.stop_reason or "")
-            why = None
-            if lost:          # a hard limit or a reset in motion: steps may be lost
-                why = (f"the job stopped on GRBL ALARM:{lost.group(1)}, after which the "
-                       "machine's position is likely lost")
-            elif ALARM_UNSEEN in (state.stop_reason or ""):   # its code, maybe 1 or 3, unknown
-                why = ("the job stopped on a GRBL alarm whose ALARM line was not seen, so "
-                       "whether the machine's position was kept cannot be told")
-            elif RESTARTED_MID_JOB in (state.stop_reason or ""):   # counted from 0 again
-                why = ("the job stopped when GRBL restarted in the middle of it, after which "
-                       "the machine counts its position from where the tool stood")
-            elif STOPPED_ANSWERING in (state.stop_reason or ""):   # a limit, a hang: unknown
-                why = ("the job stopped when GRBL stopped answering in the middle of it, as it "
-                       "does in a hard or soft limit alarm whose ALARM line was lost, or when it "
-                       "hangs, so whether the machine's position was kept cannot be told")
+            why = position_doubt(state.stop_reason)
             if why and not rehomed:
                 raise StiacciatoError(
                     f"{why}, and a resume would cut in the wrong place: home it "
