@@ -129,6 +129,28 @@ def test_an_escape_sequence_cut_by_the_read_is_still_no_key():
         os.close(slave)
 
 
+@pytest.mark.parametrize("rest,after", [(b"5~", b""), (b"A+", b"\x91")])
+def test_an_escape_sequence_cut_past_the_read_s_wait_is_finished_by_the_next_read(rest, after):
+    # over a slow link the sequence's end (PgUp's `5~`) can come after the read's 30 ms: read
+    # alone, its `~` was GRBL's cycle start and resumed a feed hold the operator had pressed
+    master, slave = os.openpty()
+    try:
+        with OverrideKeys(slave) as keys:
+            os.write(master, b"\x1b[")
+            time.sleep(0.05)
+            assert keys() == b""
+            time.sleep(0.2)                                     # well past the read's wait
+            os.write(master, rest)
+            time.sleep(0.05)
+            assert keys() == after
+            os.write(master, b"~")                              # a ~ of its own resumes
+            time.sleep(0.05)
+            assert keys() == b"~"
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
 _BACKGROUND = r"""
 import fcntl, os, signal, sys, termios
 from stiacciato.cli.send import OverrideKeys

@@ -7,6 +7,7 @@ import re
 import select
 import signal
 import sys
+import time
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
@@ -29,6 +30,9 @@ RAPIDS = (0x95, 0x96, 0x97)
 # end of a read that stops inside one.
 _ESCAPE = re.compile(r"\x1b(?:\[[0-?]*[ -/]*[@-~]?|O.?|.)?", re.DOTALL)
 _UNFINISHED = re.compile(r"\x1b(?:\[[0-?]*[ -/]*|O)?$")
+# A sequence still cut after the read's wait (a slow ssh link) is finished by the next read if
+# that comes within this long: PgUp's trailing `~` read alone would resume a feed hold.
+ESCAPE_CARRY_S = 1.0
 KEYS_HELP = ("keys (GRBL): + - = feed +10/-10/100 %, ] [ \\ spindle +10/-10/100 %, "
              "r rapids 100/50/25 %, ~ resume a feed hold")
 
@@ -54,6 +58,7 @@ class OverrideKeys:
         self.fd = fd
         self._rapid = 0
         self._saved = None
+        self._cut: tuple[str, float] | None = None    # an escape sequence's start, read when
 
     def __enter__(self) -> "OverrideKeys":
         if self.fd is not None and not _foreground(self.fd):
@@ -99,7 +104,12 @@ class OverrideKeys:
             if not more:
                 break
             data += more
-        return self.translate(data.decode("ascii", "replace"))
+        text, now = data.decode("ascii", "replace"), time.monotonic()
+        if self._cut is not None and now - self._cut[1] <= ESCAPE_CARRY_S:
+            text = self._cut[0] + text
+        cut = _UNFINISHED.search(text)
+        self._cut = (cut.group(0), now) if cut else None
+        return self.translate(text)
 
 
 def _speaks(protocol: str | None, port: str, profile: str | None) -> str | None:
