@@ -128,3 +128,19 @@ def test_a_sweep_of_a_few_visits_is_the_full_sweep_to_the_bit():
     got = sweep(field, t, MM)
     assert np.array_equal(got, _brute_ball(field, t, MM))
     assert got[20, 45] == np.float32(0.25) and got[100, 100] == BIG
+
+
+def test_a_sweep_of_visits_apart_in_one_band_is_the_full_sweep_to_the_bit():
+    # visits far apart in a band are eroded as spans side by side; a seam must read BIG, as
+    # the gap does: spans 2w + 1 apart (split, seam w + w BIG), 2w apart (one span), and at
+    # the image's left and right edges
+    t = tool("ball", 1.5)
+    w = rings(t, MM).half_px
+    field = np.full((40, 16 * w), BIG, np.float32)
+    cols = [0, 2 * w + 1, 4 * w + 1, 8 * w, 12 * w + 3, 16 * w - 1]
+    for k, c in enumerate(cols):
+        field[10 + k, c] = np.float32(0.1 * k - 0.2)
+    field[30, 6 * w: 6 * w + 3] = np.float32([0.3, -0.4, 0.05])
+    got = sweep(field, t, MM)
+    assert np.array_equal(got, _brute_ball(field, t, MM))
+    assert got[30, 6 * w + 1] == np.float32(-0.4) and got[20, 10 * w] == BIG

@@ -159,15 +159,15 @@ def _morph(src: np.ndarray, rg: Rings, dilate: bool) -> np.ndarray:
         r1 = min(rows, r0 + BAND_ROWS)
         a, b = max(0, r0 - w), min(rows, r1 + w)
         part = src[a:b]
-        c0, c1 = 0, src.shape[1]
+        spans = [(0, src.shape[1])]
         if not dilate:      # a sweep's tips are sparse (scan lines; rest passes beside walls):
             # farther than w from every visited pixel it leaves BIG, so erode only round them
-            cols = np.flatnonzero((part < BIG).any(axis=0))
             out[r0:r1] = BIG
-            if not len(cols):
+            spans = _visited_spans(part, w)
+            if not spans:
                 continue
-            c0, c1 = max(int(cols[0]) - w, 0), min(int(cols[-1]) + w + 1, c1)
-            part = part[:, c0:c1]
+            part = part[:, spans[0][0]:spans[0][1]] if len(spans) == 1 else \
+                np.concatenate([part[:, s:e] for s, e in spans], axis=1)
         acc: np.ndarray | None = None
         for kernel, h in zip(rg.kernels, rg.heights):
             if dilate:
@@ -182,8 +182,25 @@ def _morph(src: np.ndarray, rg: Rings, dilate: bool) -> np.ndarray:
                     cv2.add(d, h, dst=d)
                 acc = d if acc is None else cv2.min(acc, d, dst=acc)
         assert acc is not None
-        out[r0:r1, c0:c1] = acc[r0 - a: r1 - a]
+        k = 0
+        for s, e in spans:          # the spans side by side in acc, back to their columns
+            out[r0:r1, s:e] = acc[r0 - a: r1 - a, k: k + e - s]
+            k += e - s
     return out
+
+
+def _visited_spans(part: np.ndarray, w: int) -> list[tuple[int, int]]:
+    """Column spans [s, e) of `part` within w of a visited (< BIG) column, split where
+    visited columns lie more than 2w apart. Eroded side by side they give what the whole width
+    would: each span's outer w columns are BIG, so across a seam a kernel reads BIG, as it would
+    in the gap; on the Masolino relief at 24 MP the rest levels' sweeps shrink 4-5x this way."""
+    cols = np.flatnonzero((part < BIG).any(axis=0))
+    if not len(cols):
+        return []
+    brk = np.flatnonzero(np.diff(cols) > 2 * w)
+    first = np.concatenate(([cols[0]], cols[brk + 1])) - w
+    last = np.concatenate((cols[brk], [cols[-1]])) + w + 1
+    return list(zip(np.maximum(first, 0).tolist(), np.minimum(last, part.shape[1]).tolist()))
 
 
 def compensate(surface: np.ndarray, tool: Tool, mm_per_px: float) -> np.ndarray:
