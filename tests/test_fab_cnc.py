@@ -842,3 +842,19 @@ def test_the_finish_reaches_both_edges_whatever_the_step_over(direction):
     if direction == "x":                               # rows count down from Y's top edge
         lines = n - 1 - lines
     assert np.array_equal(across, np.round(np.sort(lines) * 0.2, 3))
+
+
+def test_the_simulation_reuses_the_plan_s_finishing_tips_to_the_bit():
+    # the reach (what the ball cannot remove) sweeps the plan's compensated tips instead of
+    # compensating the target again: the same array, so the same report
+    import dataclasses
+    rel = dome_and_box()
+    c = cnc()
+    tp = toolpath.plan(rel, c, toolpath.Settings(direction="x"))
+    work = np.asarray(rel.z, np.float32) - np.float32(tp.z_top_mm)
+    from stiacciato.fab.tools import compensate
+    assert np.array_equal(tp.finish_tips, compensate(work, tp.passes[-1].tool, tp.mm_per_px))
+    again = simulate.simulate(rel, dataclasses.replace(tp, finish_tips=None), c.tolerance_mm)
+    sim = simulate.simulate(rel, tp, c.tolerance_mm)
+    assert sim.report == again.report and np.array_equal(sim.machined, again.machined)
+    assert sim.report["unreachable_share"] > 0

@@ -44,6 +44,9 @@ class Toolpath:
     # leaves at a known height, its width and that height Z (0: the uncut stock top; else the
     # floor of roughing's last level); None without roughing or without such a patch
     touch_off_mm: tuple[float, float, float, float] | None = None
+    # the finishing tool's lowest safe tips over the whole relief (work Z), as planned: the
+    # simulated cut's reach is their sweep, and compensating again costs a 24 MP ball dilation
+    finish_tips: np.ndarray | None = field(default=None, compare=False, repr=False)
 
 
 @dataclass(frozen=True)

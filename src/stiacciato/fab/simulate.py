@@ -93,7 +93,10 @@ def simulate(relief: Relief, tp: Toolpath, tolerance_mm: float) -> Simulation:
     }
     if finish is not None:
         # What no path of this tool could remove: the opening of the target by the tool.
-        reach = sweep(compensate(target, finish, mm_per_px), finish, mm_per_px)
+        tips = tp.finish_tips            # the plan's own, of this target and tool
+        if tips is None or tips.shape != target.shape:
+            tips = compensate(target, finish, mm_per_px)
+        reach = sweep(tips, finish, mm_per_px)
         unreach = (reach - target) > NEAR_MM
         report["unreachable_share"] = round(float(unreach.mean()), 4)
         report["unreachable_area_mm2"] = round(float(unreach.sum()) * mm_per_px * mm_per_px, 1)

@@ -180,7 +180,7 @@ def plan(relief: Relief, cnc: Cnc, settings: Settings = Settings(),
     tp = Toolpath(passes=tuple(passes), mm_per_px=mm_per_px, shape=(rows, cols), z_top_mm=z_top,
                   stock_mm=(round(width, 3), round(height, 3), cnc.stock_thickness_mm),
                   safe_z_mm=cnc.safe_z_mm, report=report, warnings=tuple(warnings),
-                  touch_off_mm=touch_off)
+                  touch_off_mm=touch_off, finish_tips=tip_f)
     return tp
 
 
