@@ -144,3 +144,19 @@ def test_a_sweep_of_visits_apart_in_one_band_is_the_full_sweep_to_the_bit():
     got = sweep(field, t, MM)
     assert np.array_equal(got, _brute_ball(field, t, MM))
     assert got[30, 6 * w + 1] == np.float32(-0.4) and got[20, 10 * w] == BIG
+
+
+def test_compensation_where_a_mask_says_is_the_full_one_there_to_the_bit():
+    # spans of the mask apart in one band, at the edges and 8w + 1 apart (split), each read
+    # with its halo; outside the bands and spans the surface is left
+    t = tool("ball", 1.5)
+    w = rings(t, MM).half_px
+    z = np.random.default_rng(3).random((150, 20 * w)).astype(np.float32) * 0.1
+    where = np.zeros(z.shape, bool)
+    where[3, 0] = where[5, 8 * w + 1] = where[7, 20 * w - 1] = True
+    where[100:104, 10 * w: 10 * w + 5] = True
+    z[5, 7 * w + 1] = z[5, 9 * w + 1] = z[101, 9 * w] = z[102, 11 * w + 4] = 5.0  # a radius out
+    got = compensate(z, t, MM, where=where)
+    full = compensate(z, t, MM)
+    assert np.array_equal(got[where], full[where])
+    assert not np.array_equal(got, full) and np.array_equal(got[140:], z[140:])

@@ -391,7 +391,7 @@ def _rest(tip: np.ndarray, work: np.ndarray, left: np.ndarray, tool: Tool, mm_pe
     box = (slice(r0, int(rr.max()) + 2 * r_px + 1), slice(c0, int(cc.max()) + 2 * r_px + 1))
     t, w, lf = tip[box], work[box], left[box]
     near = cv2.dilate(thick[box].astype(np.uint8), np.ones((2 * r_px + 1,) * 2, np.uint8)) > 0
-    meet = np.where(near, compensate(lf, tool, mm_per_px), t)
+    meet = np.where(near, compensate(lf, tool, mm_per_px, where=near), t)
     excess = meet - t
     most = float(excess.max())
     if most <= slack:

@@ -141,47 +141,43 @@ def _flat_morph(src: np.ndarray, disk: np.ndarray, dilate: bool) -> np.ndarray:
     return acc
 
 
-def _morph(src: np.ndarray, rg: Rings, dilate: bool) -> np.ndarray:
+def _morph(src: np.ndarray, rg: Rings, dilate: bool,
+           where: np.ndarray | None = None) -> np.ndarray:
     """max (dilate) of src - p, or min (erode) of src + p, over the rings, band by band.
 
     Each band carries `half_px` halo rows each side, so its inner rows are exact; only the
     image's own top and bottom edges see the border rule. An erosion works only on the columns
     within w of a visited pixel (the rest is BIG, as the full kernel would leave it: on the
-    24 MP Masolino relief the rest levels visit a few per mille of the pixels). A flat tool
-    (one ring, p = 0) goes by rectangles instead (`_flat_morph`).
+    24 MP Masolino relief the rest levels visit a few per mille of the pixels). A dilation
+    given `where` computes only the bands and column spans holding a pixel of it (each span
+    read with w halo columns, so exact there) and leaves src elsewhere. A flat tool (one ring,
+    p = 0) goes by rectangles instead (`_flat_morph`).
     """
     if rg.heights == (0.0,):
         return _flat_morph(src, rg.kernels[0], dilate)
-    rows = src.shape[0]
+    rows, ncols = src.shape
     w = rg.half_px
-    out = np.empty_like(src)
+    out = np.empty_like(src) if where is None else src.copy()
     for r0 in range(0, rows, BAND_ROWS):
         r1 = min(rows, r0 + BAND_ROWS)
         a, b = max(0, r0 - w), min(rows, r1 + w)
         part = src[a:b]
-        spans = [(0, src.shape[1])]
-        if not dilate:      # a sweep's tips are sparse (scan lines; rest passes beside walls):
-            # farther than w from every visited pixel it leaves BIG, so erode only round them
-            out[r0:r1] = BIG
-            spans = _visited_spans(part, w)
-            if not spans:
-                continue
-            part = part[:, spans[0][0]:spans[0][1]] if len(spans) == 1 else \
-                np.concatenate([part[:, s:e] for s, e in spans], axis=1)
-        acc: np.ndarray | None = None
-        for kernel, h in zip(rg.kernels, rg.heights):
-            if dilate:
-                d = cv2.dilate(part, kernel, borderType=cv2.BORDER_REPLICATE)
-                if h:
-                    cv2.subtract(d, h, dst=d)
-                acc = d if acc is None else cv2.max(acc, d, dst=acc)
-            else:
-                d = cv2.erode(part, kernel, borderType=cv2.BORDER_CONSTANT,
-                              borderValue=float(BIG))
-                if h:
-                    cv2.add(d, h, dst=d)
-                acc = d if acc is None else cv2.min(acc, d, dst=acc)
-        assert acc is not None
+        if dilate:
+            spans = [(0, ncols)] if where is None else \
+                _spans(where[r0:r1].any(axis=0), 0, 8 * w)
+            for s, e in spans:      # each span with its halo: exact on [s, e)
+                lo, hi = max(s - w, 0), min(e + w, ncols)
+                acc = _rings(part[:, lo:hi], rg, True)
+                out[r0:r1, s:e] = acc[r0 - a: r1 - a, s - lo: e - lo]
+            continue
+        # a sweep's tips are sparse (scan lines; rest passes beside walls): farther than w
+        # from every visited pixel it leaves BIG, so erode only round them
+        out[r0:r1] = BIG
+        spans = _spans((part < BIG).any(axis=0), w, 2 * w)
+        if not spans:
+            continue
+        acc = _rings(part[:, spans[0][0]:spans[0][1]] if len(spans) == 1 else
+                     np.concatenate([part[:, s:e] for s, e in spans], axis=1), rg, False)
         k = 0
         for s, e in spans:          # the spans side by side in acc, back to their columns
             out[r0:r1, s:e] = acc[r0 - a: r1 - a, k: k + e - s]
@@ -189,24 +185,45 @@ def _morph(src: np.ndarray, rg: Rings, dilate: bool) -> np.ndarray:
     return out
 
 
-def _visited_spans(part: np.ndarray, w: int) -> list[tuple[int, int]]:
-    """Column spans [s, e) of `part` within w of a visited (< BIG) column, split where
-    visited columns lie more than 2w apart. Eroded side by side they give what the whole width
-    would: each span's outer w columns are BIG, so across a seam a kernel reads BIG, as it would
-    in the gap; on the Masolino relief at 24 MP the rest levels' sweeps shrink 4-5x this way."""
-    cols = np.flatnonzero((part < BIG).any(axis=0))
+def _rings(part: np.ndarray, rg: Rings, dilate: bool) -> np.ndarray:
+    """One band: each ring a flat dilation (erosion) of `part`, less (plus) its height."""
+    acc: np.ndarray | None = None
+    for kernel, h in zip(rg.kernels, rg.heights):
+        if dilate:
+            d = cv2.dilate(part, kernel, borderType=cv2.BORDER_REPLICATE)
+            if h:
+                cv2.subtract(d, h, dst=d)
+            acc = d if acc is None else cv2.max(acc, d, dst=acc)
+        else:
+            d = cv2.erode(part, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=float(BIG))
+            if h:
+                cv2.add(d, h, dst=d)
+            acc = d if acc is None else cv2.min(acc, d, dst=acc)
+    assert acc is not None
+    return acc
+
+
+def _spans(used: np.ndarray, margin: int, gap: int) -> list[tuple[int, int]]:
+    """Column spans [s, e) within `margin` of a `used` column, split where used columns lie
+    more than `gap` apart. An erosion's spans (margin w, gap 2w) can be eroded side by side:
+    each span's outer w columns are BIG, so across a seam a kernel reads BIG, as it would in
+    the gap; on the Masolino relief at 24 MP the rest levels' sweeps shrink 4-5x this way."""
+    cols = np.flatnonzero(used)
     if not len(cols):
         return []
-    brk = np.flatnonzero(np.diff(cols) > 2 * w)
-    first = np.concatenate(([cols[0]], cols[brk + 1])) - w
-    last = np.concatenate((cols[brk], [cols[-1]])) + w + 1
-    return list(zip(np.maximum(first, 0).tolist(), np.minimum(last, part.shape[1]).tolist()))
+    brk = np.flatnonzero(np.diff(cols) > gap)
+    first = np.concatenate(([cols[0]], cols[brk + 1])) - margin
+    last = np.concatenate((cols[brk], [cols[-1]])) + margin + 1
+    return list(zip(np.maximum(first, 0).tolist(), np.minimum(last, len(used)).tolist()))
 
 
-def compensate(surface: np.ndarray, tool: Tool, mm_per_px: float) -> np.ndarray:
-    """Lowest tip height at every grid point that keeps the tool out of `surface` (grey dilation)."""
+def compensate(surface: np.ndarray, tool: Tool, mm_per_px: float,
+               where: np.ndarray | None = None) -> np.ndarray:
+    """Lowest tip height at every grid point that keeps the tool out of `surface` (grey dilation);
+    given a mask `where`, exact at its pixels (and the bands and spans round them) only: the
+    rest is left at the surface, which is below the tip."""
     s = np.ascontiguousarray(surface, dtype=np.float32)
-    return _morph(s, rings(tool, mm_per_px), dilate=True)
+    return _morph(s, rings(tool, mm_per_px), dilate=True, where=where)
 
 
 def sweep(tips: np.ndarray, tool: Tool, mm_per_px: float) -> np.ndarray:
