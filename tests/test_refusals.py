@@ -245,7 +245,10 @@ def test_a_label_with_a_dot_unquoted_gets_the_quoting_hint(tmp_path):
            '[regions."St. Jerome"]')
 
 
-def test_a_circle_of_radius_zero_is_refused(tmp_path):
+@pytest.mark.parametrize("rim", [[300.2, 200.1], [300.5, 200]])
+def test_a_circle_of_radius_zero_is_refused(tmp_path, rim):
+    """A rim 0.5 px from the centre rounds (ties to even) to radius 0 as well: it was built as a
+    one-pixel dot while 0.49 px was refused."""
     root = job(tmp_path, BASE + '[regions.dot]\ntype = "frontal"\non = "floor"\n',
-               [poly("dot", [[300, 200], [300.2, 200.1]], "circle")])
+               [poly("dot", [[300, 200], rim], "circle")])
     refuse(root, "regions.json", "('dot'): a circle whose rim point is its centre (radius 0)")

@@ -87,7 +87,7 @@ def parse(data: Any, path: Path) -> Annotation:
             raise StiacciatoError(f"{where} ('{label}'): a {stype} needs "
                                   f"{'at least ' if stype == 'polygon' else ''}{need} points",
                                   file=path)
-        if stype == "circle" and np.hypot(*(pts[1] - pts[0])) < 0.5:
+        if stype == "circle" and np.rint(np.hypot(*(pts[1] - pts[0]))) == 0:   # as rasterise rounds
             raise StiacciatoError(f"{where} ('{label}'): a circle whose rim point is its centre "
                                   "(radius 0): a click that slipped?", file=path)
         shapes.append(Shape(label, stype, pts, dict(flags)))
