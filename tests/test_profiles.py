@@ -62,6 +62,9 @@ def _cnc_tool_defaults(text: str) -> str:
     ('kind = "laser"\nwork_area_mm = [200, 200, 200]\n', "kind must be"),
     ('kind = "fdm"\nwork_area_mm = [200, 200, 200]\n[fdm]\nnozzle_mm = 0.4\n'
      'layer_height_mm = 0.5\n', "thicker than the nozzle"),
+    # it was taken and did nothing: PrusaSlicer places the part by its .ini's bed_shape
+    ('kind = "fdm"\nwork_area_mm = [200, 200, 200]\n[fdm]\nnozzle_mm = 0.4\n'
+     'layer_height_mm = 0.2\nbed_origin_mm = [10, 10]\n', "unknown key 'fdm.bed_origin_mm'"),
     ('kind = "fdm"\nwork_area_mm = [200, 200, 200]\n[fdm]\nnozzle_mm = 0.4\n'
      'layer_height_mm = 0.2\nmargin_mm = -1\n', "fdm.margin_mm' must be a number from 0"),
     ('kind = "fdm"\nwork_area_mm = [200, 200, 200]\n[fdm]\nnozzle_mm = 0.4\n'
@@ -91,6 +94,11 @@ def test_profiles_command_lists_every_profile():
     for name in SHIPPED:
         assert name in result.output
     assert "250 x 210 x 220" in result.output
+    assert "\tPrusa MK4 FDM printer, 0.4 mm nozzle, 0.15 mm layers\n" in result.output
+    table = CliRunner().invoke(main, ["profiles"])             # the table, then a line each
+    assert table.exit_code == 0, table.output
+    assert "grbl-router: GRBL CNC router, 600 x 400 x 80 mm, 20 mm MDF/hardwood stock" \
+        in table.output
 
 
 def test_a_job_s_profile_path_is_the_job_folder_s_and_an_option_s_the_working_folder_s(

@@ -51,7 +51,6 @@ class Fdm:
     nozzle_mm: float
     layer_height_mm: float
     slicer_config: Path | None  # PrusaSlicer .ini kept beside the profile
-    bed_origin_mm: tuple[float, float] = (0.0, 0.0)
     slicer_path: str | None = None  # PrusaSlicer executable (else $STIACCIATO_PRUSA_SLICER, PATH)
     margin_mm: float = DEFAULT_FDM_MARGIN_MM  # kept free on each side: skirt and purge line
 
@@ -105,7 +104,7 @@ class Profile:
 
 _TOP_KEYS = {"name", "kind", "description", "work_area_mm", "min_relief_mm", "max_span_mm",
              "fdm", "cnc", "serial"}
-_FDM_KEYS = {"nozzle_mm", "layer_height_mm", "slicer_config", "bed_origin_mm", "slicer_path",
+_FDM_KEYS = {"nozzle_mm", "layer_height_mm", "slicer_config", "slicer_path",
              "margin_mm"}
 _CNC_KEYS = {"safe_z_mm", "stock_thickness_mm", "tools", "tolerance_mm", "spinup_s"}
 _TOOL_KEYS = {"name", "shape", "diameter_mm", "angle_deg", "flute_length_mm", "stepdown_mm",
@@ -178,7 +177,6 @@ def parse(data: dict[str, Any], path: Path) -> Profile:
         cfg_path = (path.parent / cfg) if cfg else None
         if cfg_path is not None and not cfg_path.is_file():
             raise fail(f"fdm.slicer_config '{cfg}' not found beside the profile")
-        origin = tuple(float(v) for v in t.get("bed_origin_mm", (0.0, 0.0)))
         exe = t.get("slicer_path")
         if exe is not None and not isinstance(exe, str):
             raise fail("fdm.slicer_path must be a string (the PrusaSlicer executable)")
@@ -186,7 +184,7 @@ def parse(data: dict[str, Any], path: Path) -> Profile:
         if not _num(margin) or not 0 <= margin < min(area[:2]) / 4:
             raise fail(f"'fdm.margin_mm' must be a number from 0 to a quarter of the bed's "
                        f"smaller side, not {margin!r}")
-        fdm = Fdm(float(nozzle), float(layer), cfg_path, origin, exe,  # type: ignore[arg-type]
+        fdm = Fdm(float(nozzle), float(layer), cfg_path, exe,  # type: ignore[arg-type]
                   float(margin))
     if "cnc" in data:
         t = data["cnc"]

@@ -30,8 +30,9 @@ def command(plain: bool) -> None:
         p = profiles.load(path)
         x, y, z = p.work_area_mm
         rows.append((p.name, p.kind, f"{x:g} x {y:g} x {z:g}", f"{p.tactile_min_mm:g}",
-                     f"{p.max_span_mm:g}", _machine(p)))
-    head = ("profile", "kind", "work area mm", "min relief mm", "max span mm", "machine")
+                     f"{p.max_span_mm:g}", _machine(p), p.description))
+    head = ("profile", "kind", "work area mm", "min relief mm", "max span mm", "machine",
+            "description")
     if plain:
         for row in (head, *rows):
             click.echo("\t".join(row))
@@ -40,8 +41,12 @@ def command(plain: bool) -> None:
     from rich.table import Table
 
     table = Table(title="machine profiles (src/stiacciato/profiles.d/*.toml)")
-    for h in head:
+    for h in head[:-1]:
         table.add_column(h, overflow="fold")
     for row in rows:
-        table.add_row(*row)
-    Console().print(table)
+        table.add_row(*row[:-1])
+    console = Console()
+    console.print(table)
+    for row in rows:                    # a sentence each, too long for a column
+        if row[-1]:
+            console.print(f"{row[0]}: {row[-1]}", highlight=False)
