@@ -37,3 +37,16 @@ def test_every_option_of_a_command_is_in_its_readme_row(name: str):
                if p.opts and p.opts[0].startswith("-") and "--help" not in p.opts
                and not words & set(p.opts + p.secondary_opts)]
     assert not missing, f"`stiacciato {name}`: {missing} missing from its README row"
+
+
+def test_the_layout_tells_every_gcode_py_apart():
+    """The Layout's note on the modules called gcode.py names each of them: it said two (fab's
+    writer, send's reader) where the `gcode` command's own cli/gcode.py is a third."""
+    text = " ".join(README.read_text(encoding="utf-8").split())
+    m = re.search(r"(\w+) modules are called `gcode\.py`:(.*?\.)(?: [A-Z]|$)", text)
+    assert m, "the Layout's note on the modules called gcode.py is gone"
+    src = README.parent / "src" / "stiacciato"
+    found = sorted(str(p.relative_to(src)) for p in src.rglob("gcode.py"))
+    words = {2: "Two", 3: "Three", 4: "Four"}
+    assert m.group(1) == words.get(len(found)), (m.group(1), found)
+    assert [f for f in found if f"`{f}`" not in m.group(2)] == []
