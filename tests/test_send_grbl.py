@@ -578,3 +578,19 @@ def test_a_hard_limit_whose_alarm_line_was_lost_stops_as_silence_and_resumes_onl
     _truthful(emu, lines, st.complete)
     _resume_needs_rehomed(path, r"stopped when GRBL stopped answering in the middle of it.*"
                           r"whether the machine's position was kept cannot be told.*--rehomed")
+
+
+def test_with_polling_off_a_hard_limit_whose_alarm_line_was_lost_still_stops_as_silence(tmp_path):
+    # Polling off (poll_hz 0), the sender asks `?` only when an ok is overdue; silence was
+    # told only with polling on, so GRBL in its critical loop left the job waiting for ever
+    # (here the guard's "stalled"), and the Ctrl-C that ends it offered a resume without
+    # --rehomed. A `?` unanswered for the status timeout is the same silence.
+    lines = cnc_lines(400)
+    path = write(tmp_path, lines)
+    emu = grbl(speed=50.0, faults=Faults(alarm_after=150, alarm_lost=True))
+    _, stop = run_or_give_up(emu, path, "grbl", options={"stall_s": 0.3, "poll_hz": 0})
+    assert stop is not None and not stop.cancelled, stop
+    assert "critical" in emu.events and emu.status_unanswered >= 1
+    assert str(stop).startswith(f"{path}:149: GRBL stopped answering for 5 s")
+    assert "then resume with --resume --rehomed" in str(stop)
+    assert emu.state == "Alarm" and not emu.critical    # held, then reset

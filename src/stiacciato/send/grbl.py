@@ -272,6 +272,9 @@ class GrblStreamer(Streamer):
         next_poll = time.monotonic()
         last_ack_t = time.monotonic()
         last_rx_t = time.monotonic()
+        # polling off, the machine may say nothing for long (a slow move): silence is a `?`
+        # unanswered, from the first sent since the last message received
+        asked_t: float | None = None
         idle_since_ack = 0
         idle_t: float | None = None      # the first empty-Idle report since the last ok
         last_sync_t = time.monotonic()
@@ -323,6 +326,7 @@ class GrblStreamer(Streamer):
                     if not check:
                         if asked_n is None:
                             self._write(b"?")
+                            asked_t = asked_t or time.monotonic()
                             asked_n = rx_n
                             next_poll = time.monotonic() + (self.poll_dt or SYNC_POLL_S)
                             break
@@ -356,6 +360,7 @@ class GrblStreamer(Streamer):
             poll_dt = self.poll_dt or (SYNC_POLL_S if waiting and not check or overdue else None)
             if poll_dt is not None and now >= next_poll:
                 self._write(b"?")
+                asked_t = asked_t or now
                 next_poll = now + poll_dt
             if i >= n and not pending:
                 if check or (self.status is not None and self.status.state == "Idle"
@@ -369,14 +374,15 @@ class GrblStreamer(Streamer):
             msg = self.link.get(timeout)
             now = time.monotonic()
             if msg is None:
-                if self.poll_dt is not None and now - last_rx_t > self.status_timeout:
+                since = last_rx_t if self.poll_dt is not None else asked_t
+                if since is not None and now - since > self.status_timeout:
                     raise _Stop(f"{STOPPED_ANSWERING} for {self.status_timeout:g} s (a hard "
                                 "or soft limit alarm halts it so, its ALARM line lost on the "
                                 "wire; or it hung)", self._acked_line, reset=True,
                                 kind="lost")
                 continue
             rx_n += 1
-            last_rx_t = now
+            last_rx_t, asked_t = now, None
             if msg == "ok" or msg.startswith("error:"):
                 if not pending:
                     self.warn(f"'{msg}' with no line outstanding (ignored)")
