@@ -303,3 +303,40 @@ def test_the_resume_key_is_refused_where_the_hold_may_be_the_pause(tmp_path):
                     "the prompt resumes (or the machine's cycle start)"]
     assert b"~" not in bytes(emu.received)                     # the key never went
     assert emu.log == expected(lines, "grbl")
+
+
+def test_a_resume_key_pressed_while_it_cuts_never_ends_a_later_feed_hold(tmp_path):
+    """With status polling off (poll_hz=0) a `~` pressed while the machine ran waited for the
+    next report made since an ok, which came only once an ok was overdue: in the feed hold the
+    operator pressed on the machine a while later, and the stale key resumed it. The key is
+    judged on a report asked for as it is pressed; the hold stands until the machine's button."""
+    lines = _moves("G1", 120)
+    path = write(tmp_path, lines)
+    emu = grbl(speed=50.0)
+    events: dict[str, int] = {}
+
+    def controls() -> bytes:
+        if "key" not in events and len(emu.executed) >= 5:
+            events["key"] = len(emu.executed)
+            return b"~"                                        # pressed while it cuts
+        return b""
+
+    def machine() -> None:
+        end = time.monotonic() + 30
+        while time.monotonic() < end and len(emu.executed) < 60:
+            time.sleep(0.005)                                  # seconds after the key
+        with emu._lock:
+            emu.on_byte(0x21)                                  # the machine's feed hold
+            events["held_after"] = len(emu.executed)
+        time.sleep(1.5)                                        # overdue oks: polls, reports
+        events["executed_in_hold"] = len(emu.executed)
+        with emu._lock:
+            emu.on_byte(0x7E)                                  # the machine's cycle start
+
+    threading.Thread(target=machine, daemon=True).start()
+    res, stop = run_or_give_up(emu, path, "grbl", 40.0, controls=controls, journal=False,
+                               options={"poll_hz": 0, "stall_s": 0.3})
+    assert stop is None, stop
+    assert res.completed and emu.executed == expected(lines, "grbl")
+    assert events["key"] < events["held_after"] == events["executed_in_hold"]
+    assert b"~" not in bytes(emu.received)                     # the stale key never went

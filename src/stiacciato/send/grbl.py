@@ -286,7 +286,9 @@ class GrblStreamer(Streamer):
         status_n = -1                                # the last status report
         asked_n: int | None = None                   # when the `?` for a `$` line went out
         held_at = -1                                 # item index of the pause already handled
-        resume_asked = False                         # the operator's `~` key, not yet judged
+        # the operator's `~` key, not yet judged: rx_n as it was pressed (judged on a report
+        # received since then, and since the last ok)
+        resume_asked: int | None = None
         pauses = self.program.pauses
         pause_pos = _positions_at(items, pauses)     # where the program stands at each pause
         jogs = any(ln.text.startswith("$J=") for ln in items)   # error:9 is GRBL in a jog too
@@ -306,10 +308,13 @@ class GrblStreamer(Streamer):
             if self.controls is not None and not check:
                 keys = self.controls()
                 wanted = bytes(b for b in keys if b in OVERRIDES)
-                if CYCLE_START[0] in keys:
-                    resume_asked = True
-                if resume_asked and status_n > ack_n:      # judged on a report made since
-                    resume_asked = False                   # the last ok, never a stale one
+                if CYCLE_START[0] in keys and resume_asked is None:
+                    resume_asked = rx_n
+                    if self.poll_dt is None:        # polling off: ask now, or a report made
+                        self._write(b"?")           # in a later hold would judge it
+                        asked_t = asked_t or time.monotonic()
+                if resume_asked is not None and status_n > max(ack_n, resume_asked):
+                    resume_asked = None             # a report since the key and the last ok
                     wanted += self._resume_key(items, pending, held_at, pause_pos)
                 if wanted:                      # realtime: outside the buffer's count
                     self._write(wanted)
