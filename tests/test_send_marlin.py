@@ -294,14 +294,18 @@ class _Complains(MarlinEmulator):
             self.emit(self.message)
 
 
-@pytest.mark.parametrize("message, stops", [
-    ("Error:Probing Failed", True),                 # G29 gave up: no mesh under the print
-    ("Error:Failed to enable Bed Leveling", True),
-    ("Error:Thermal Runaway, system stopped! Heater_ID: 0", True),
-    ('Error:Unknown command: "M862.3"', False),     # OctoPrint goes on after these too
-    ("Error:open failed, File: x.gco.", False),
+@pytest.mark.parametrize("message, stops, killed", [
+    ("Error:Probing Failed", True, False),          # G29 gave up: no mesh under the print
+    ("Error:Failed to enable Bed Leveling", True, False),
+    ("Error:Thermal Runaway, system stopped! Heater_ID: 0", True, True),   # _temp_error: kill()
+    ("Error:Printer halted. kill() called!", True, True),
+    ("Error:MINTEMP triggered, system stopped! Heater_ID: bed", True, True),
+    ("Error:Printer stopped due to errors. Fix the error and use M999 to restart.", True, False),
+    ('Error:Unknown command: "M862.3"', False, False),    # OctoPrint goes on after these too
+    ("Error:open failed, File: x.gco.", False, False),
 ])
-def test_a_printer_error_stops_the_print_and_is_not_reported_as_sent(tmp_path, message, stops):
+def test_a_printer_error_stops_the_print_and_is_not_reported_as_sent(tmp_path, message, stops,
+                                                                     killed):
     lines = printer_lines(300)
     path = write(tmp_path, lines, "p.gcode")
     emu = _Complains(100, message)
@@ -314,6 +318,12 @@ def test_a_printer_error_stops_the_print_and_is_not_reported_as_sent(tmp_path, m
     assert emu.target == {"T": 0.0, "B": 0.0}                # not left hot on the part
     st = jr.read(path.with_name("p.gcode.journal"))
     assert not st.finished and st.complete < 100 and message in (st.stop_reason or "")
+    # a killed Marlin let its steppers go and comes back only through a reset: no resume
+    assert st.position_lost is killed
+    if killed:
+        with pytest.raises(StiacciatoError, match=r"killed in the middle of the print.*lost "
+                           r"its position: this print cannot be resumed"):
+            run(marlin(reset_on_open=False), path, "marlin", resume=True, printer_resume=True)
 
 
 def test_a_dry_run_never_touches_the_real_printers_journal(tmp_path):
@@ -459,6 +469,7 @@ def test_disconnect_and_poweroff_from_the_printer_stop_the_stream(tmp_path, acti
     assert rx[rx.index(n100) + len(n100):] == b"M104 S0\nM140 S0\nM107\n"
     st = jr.read(path.with_name("p.gcode.journal"))
     assert st.records[-1]["kind"] == "stop" and st.stop_reason == reason
+    assert st.position_lost is (action == "poweroff")     # killed: the steppers let go
 
 
 def test_a_print_whose_printer_restarted_mid_job_is_never_resumed(tmp_path):

@@ -139,7 +139,8 @@ class JournalState:
     stop_reason: str | None = None
     stop_line: int | None = None
     runs: int = 0
-    position_lost: bool = False  # a resume found the machine restarted: no resume is safe
+    position_lost: bool = False  # the machine restarted or was killed: no resume is safe
+    lost_why: str = ""           # what the position_lost record says happened
     records: list[dict[str, Any]] = field(default_factory=list, repr=False)
 
 
@@ -176,6 +177,7 @@ def read(path: str | Path) -> JournalState:
             st.complete = max(st.complete, int(rec.get("complete", 0)))
         elif kind == "position_lost":
             st.position_lost = True
+            st.lost_why = str(rec.get("reason") or "")
         elif kind in ("stop", "done", "cancel", "lost"):
             st.acked = int(rec.get("acked", st.acked))
             st.complete = int(rec.get("complete", st.complete))  # the final word, may be lower

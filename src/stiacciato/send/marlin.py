@@ -41,6 +41,10 @@ _TEMP = re.compile(r"\b([TB]\d?):\s*(-?\d+(?:\.\d+)?)\s*/\s*(-?\d+(?:\.\d+)?)")
 # the keep-alive probe after a silence, and the temperature poll: not lines of the file
 _PROBE = Line(0, "M105")
 _FATAL = ("halted", "kill", "stopped", "mintemp", "maxtemp", "thermal", "heating failed")
+# Of those, the ones Marlin ends in kill() (the temperature errors' _temp_error calls it): the
+# steppers go off and the board needs a reset, so the nozzle's position is gone. Only `Printer
+# stopped` (M999 to go on) keeps it.
+_KILLED = ("halted", "kill", "mintemp", "maxtemp", "thermal", "heating failed")
 # `Error:` lines that do not end the print: the line-number and checksum complaints a Resend
 # follows, and (as OctoPrint) the SD card's and an unknown command's. Any other (Probing
 # Failed, Homing Failed, Failed to enable Bed Leveling, G2/G3 bad parameters, ...) means the
@@ -53,6 +57,8 @@ _FATAL = ("halted", "kill", "stopped", "mintemp", "maxtemp", "thermal", "heating
 # `disconnect` and `poweroff` (ACTION_ON_KILL: the printer was killed) stop the print, as
 # OctoPrint lets go of a printer that says disconnect; `paused`/`resumed` are the firmware's
 # own pause (M600, a filament runout), which OctoPrint mirrors: held back until it resumes.
+_LOST_BY = {"reset": "the printer restarted in the middle of the job",
+            "killed": "the printer was killed in the middle of the job"}
 _ACTION = re.compile(r"^//\s*action:\s*(\w+)", re.IGNORECASE)
 _PAUSED_BY = {"pause": "asked to pause from its display", "paused": "paused itself"}
 _UNKNOWN = re.compile(r'^echo:\s*unknown command:\s*"?\s*M0*[01](?![0-9.])', re.IGNORECASE)
@@ -293,7 +299,7 @@ class MarlinStreamer(Streamer):
                                 "(//action:disconnect)", self._acked_line)
                 if what == "poweroff":
                     raise _Stop("the printer was killed (//action:poweroff, Marlin's "
-                                "ACTION_ON_KILL: it halted)", self._acked_line, kind="error")
+                                "ACTION_ON_KILL: it halted)", self._acked_line, kind="killed")
                 if what in ("pause", "paused") and not lcd_paused:
                     lcd_paused = True
                     self.warn(f"the printer {_PAUSED_BY[what]} ({msg.strip()}): nothing more "
@@ -445,7 +451,8 @@ class MarlinStreamer(Streamer):
                 continue
             if low.startswith("error"):
                 if any(word in low for word in _FATAL):
-                    raise _Stop(f"the printer stopped: {msg}", self._acked_line, kind="error")
+                    raise _Stop(f"the printer stopped: {msg}", self._acked_line,
+                                kind="killed" if any(w in low for w in _KILLED) else "error")
                 if not any(word in low for word in _NOT_FATAL):
                     raise _Stop(f"the printer reported an error ({msg}) after line "
                                 f"{self._acked_line}: the print stops here", self._acked_line,
@@ -508,13 +515,13 @@ class MarlinStreamer(Streamer):
         except LinkLost:
             notes.append("the printer could not be reached to turn its heaters off: they may "
                          "still be on")
-        if stop.kind == "reset" and self.journal is not None:
+        if stop.kind in ("reset", "killed") and self.journal is not None:
             # A board that restarted has forgotten where the nozzle is (unhomed, at 0) and let
             # its heaters go cold on the part: a resume, which never homes, would travel from a
-            # position it no longer has. Journalled so, as a reset on opening the port is.
+            # position it no longer has. Journalled so, as a reset on opening the port is. A
+            # killed one comes back only through a reset, its steppers let go meanwhile.
             try:
-                self.journal.event("position_lost", reason="the printer restarted in the "
-                                   "middle of the job")
+                self.journal.event("position_lost", reason=_LOST_BY[stop.kind])
             except StiacciatoError:
                 pass                    # journal_stop says the journal failed
         journal_stop(self.journal, stop.kind if stop.kind in ("cancel", "lost") else "stop",
