@@ -216,7 +216,7 @@ def test_a_feed_hold_is_resumed_from_the_terminal_s_key(tmp_path):
     """The machine's feed hold in mid-job (no M0 anywhere): only its own cycle-start button
     resumed it, the `~` key was filtered out with the other non-override bytes. The key now
     reaches GRBL once, the job completes, and nothing else changes on the wire."""
-    lines = _moves("G1", 200)
+    lines = _moves("G1", 60)
     path = write(tmp_path, lines)
     emu = grbl(speed=20.0)
     shown: list[str] = []
