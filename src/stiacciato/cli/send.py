@@ -17,7 +17,7 @@ import click
 from .. import profiles as _profiles
 from ..errors import StiacciatoError
 from ..send import Cancel, Pause, PauseFn, Progress, SendStopped, send_file
-from ..send.grbl import CYCLE_START
+from ..send.grbl_messages import CYCLE_START
 from ..send.session import pick_protocol
 
 # keys -> GRBL override bytes while a job runs: feed +10/-10/100 %, spindle +10/-10/100 %;
