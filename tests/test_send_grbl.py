@@ -594,3 +594,16 @@ def test_with_polling_off_a_hard_limit_whose_alarm_line_was_lost_still_stops_as_
     assert str(stop).startswith(f"{path}:149: GRBL stopped answering for 5 s")
     assert "then resume with --resume --rehomed" in str(stop)
     assert emu.state == "Alarm" and not emu.critical    # held, then reset
+
+
+@pytest.mark.parametrize("code, lost", [(1, True), (2, False), (3, True), (4, False), (5, False),
+                                        (9, False), (13, False)])
+def test_only_a_hard_limit_or_a_reset_in_motion_loses_the_position(code, lost):
+    # GRBL's alarm table: ALARM:1 (hard limit) and ALARM:3 (reset in motion) say "position is
+    # likely lost"; ALARM:2 (soft limit) says "retained", the probe and homing alarms stop no
+    # motion mid-job. A resume after ALARM:3 without --rehomed cut where the lost steps put it;
+    # one after a soft limit was kept waiting for a homing it does not need.
+    from stiacciato.send.grbl import position_doubt
+    why = position_doubt(f"GRBL ALARM:{code}: the machine stopped")
+    assert (why == f"the job stopped on GRBL ALARM:{code}, after which the machine's position "
+            "is likely lost") if lost else why is None
