@@ -160,3 +160,24 @@ def test_compensation_where_a_mask_says_is_the_full_one_there_to_the_bit():
     full = compensate(z, t, MM)
     assert np.array_equal(got[where], full[where])
     assert not np.array_equal(got, full) and np.array_equal(got[140:], z[140:])
+
+
+def test_compensation_where_a_mask_says_is_exact_on_the_rows_either_side_of_a_band_seam():
+    # a mask pixel on a band's last row and one on the next band's first row, each with a
+    # spike exactly a radius away across the seam: the band's own rows, its halo rows and its
+    # mask rows must all reach the seam (a mask read one row short, or a halo one row short,
+    # left the spike out)
+    from stiacciato.fab.tools import BAND_ROWS
+    t = tool("ball", 1.5)
+    w = rings(t, MM).half_px
+    z = np.zeros((3 * BAND_ROWS, 12 * w), np.float32)
+    where = np.zeros(z.shape, bool)
+    last, first = BAND_ROWS - 1, BAND_ROWS                 # either side of the first seam
+    where[last, 2 * w] = where[first, 6 * w] = where[first, 10 * w] = True
+    z[last + w, 2 * w] = 5.0                               # below the band, w rows down
+    z[first - w, 6 * w] = 5.0                              # above the band, w rows up
+    z[first - w + 1, 10 * w] = 5.0                         # inside the halo, one row nearer
+    got = compensate(z, t, MM, where=where)
+    full = compensate(z, t, MM)
+    assert np.array_equal(got[where], full[where])
+    assert (got[where] > 0).all()                          # each really saw its spike
