@@ -340,3 +340,49 @@ def test_a_resume_key_pressed_while_it_cuts_never_ends_a_later_feed_hold(tmp_pat
     assert res.completed and emu.executed == expected(lines, "grbl")
     assert events["key"] < events["held_after"] == events["executed_in_hold"]
     assert b"~" not in bytes(emu.received)                     # the stale key never went
+
+
+def _clocked_keys(monkeypatch):
+    """OverrideKeys on a pty with the clock it reads for ESCAPE_CARRY_S set by the test."""
+    import types
+    from stiacciato.cli import send as send_cli
+    clock = [100.0]
+    monkeypatch.setattr(send_cli, "time", types.SimpleNamespace(monotonic=lambda: clock[0]))
+    return clock
+
+
+def test_an_escape_sequence_cut_over_three_reads_is_still_no_key(monkeypatch):
+    # ESC, `[`, `5~` each read alone (a slow link): the carried start grows read by read; kept
+    # from the new bytes alone it was dropped at the second read and PgUp's `~` resumed a hold
+    clock = _clocked_keys(monkeypatch)
+    master, slave = os.openpty()
+    try:
+        with OverrideKeys(slave) as keys:
+            for part in (b"\x1b", b"[", b"5~"):
+                os.write(master, part)
+                assert keys() == b"", part
+                clock[0] += 0.2
+            os.write(master, b"~")
+            assert keys() == b"~"
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+@pytest.mark.parametrize("later, after", [(1.0, b""), (1.001, b"~")])
+def test_an_escape_start_is_carried_for_a_second_and_no_longer(monkeypatch, later, after):
+    # up to ESCAPE_CARRY_S (1 s: an ssh link's worst stall, far shorter than a person's two
+    # keys) the next read finishes the cut sequence, its `~` no key; after it the start is
+    # dropped and a `~` of its own is the cycle start
+    clock = _clocked_keys(monkeypatch)
+    master, slave = os.openpty()
+    try:
+        with OverrideKeys(slave) as keys:
+            os.write(master, b"\x1b[5")
+            assert keys() == b""
+            clock[0] += later
+            os.write(master, b"~")
+            assert keys() == after
+    finally:
+        os.close(master)
+        os.close(slave)
