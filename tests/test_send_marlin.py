@@ -448,6 +448,8 @@ def test_a_pause_the_firmware_ran_itself_holds_the_stream_until_it_says_resumed(
     assert emu.executed_n[1:] == list(range(1, 301))
     assert [w for w in res.warnings if "//action:paused" in w] == [
         "the printer paused itself (//action:paused): nothing more is sent until it resumes"]
+    assert [m for m in res.messages if m.startswith("//action:")] == [
+        "//action:paused", "//action:resumed"]                 # the firmware's own words
 
 
 @pytest.mark.parametrize("action, reason", [
