@@ -551,16 +551,19 @@ def test_error_9_after_an_alarm_whose_line_was_lost_is_that_alarm(tmp_path):
         run(grbl(speed=50.0), path, "grbl", resume=True)
 
 
-def test_a_hard_limit_whose_alarm_line_was_lost_stops_as_silence_and_resumes_only_rehomed(tmp_path):
+@pytest.mark.parametrize("code", [1, 2])
+def test_a_hard_limit_whose_alarm_line_was_lost_stops_as_silence_and_resumes_only_rehomed(tmp_path,
+                                                                                          code):
     # GRBL 1.1 in a critical alarm (hard or soft limit) spins in protocol.c waiting for a reset:
     # no `?` is answered, no line parsed. With `ALARM:1` lost on the wire the job can only stop
     # as "stopped answering", which used to be journalled as a lost link and resumed without
-    # re-homing, at a position the limit switch's sudden halt had lost.
+    # re-homing, at a position the limit switch's sudden halt had lost. A soft limit (ALARM:2)
+    # halts alike, and with its line lost nothing tells it from the hard one.
     lines = cnc_lines(400)
     path = write(tmp_path, lines)
-    emu = grbl(speed=50.0, faults=Faults(alarm_after=150, alarm_lost=True))
+    emu = grbl(speed=50.0, faults=Faults(alarm_after=150, alarm_lost=True, alarm_code=code))
     stop = _stop_or_give_up(emu, path)
-    assert "lost ALARM:1" in emu.events and "critical" in emu.events
+    assert f"lost ALARM:{code}" in emu.events and "critical" in emu.events
     assert emu.status_unanswered >= 5                   # polled at 5 Hz, answered never
     assert emu.errors == []                             # nothing parsed after the alarm: no error:9
     assert emu.log == expected(lines, "grbl")[:149]     # $I and 149 lines acknowledged
