@@ -523,10 +523,20 @@ def test_wait_with_a_line_in_flight_probes_for_the_lost_ok_at_its_second_wait(tm
     # 1 s, Marlin's own example value (NO_TIMEOUTS 1000)
     lines = printer_lines(200)
     emu = marlin(wait_s=1.0, temps_on_ok=temps_on_ok, faults=Faults(drop_ok=100))
+    heard: list[int] = []                   # bytes the printer had received at each `wait`
+    emit = emu.emit
+    emu.emit = lambda text: (heard.append(len(emu.received)) if text == "wait" else None,
+                             emit(text))[1]
     res, stop = run_or_give_up(emu, write(tmp_path, lines, "p.gcode"), "marlin",
                                 options={"timeout_s": 600.0})
     assert stop is None, stop
     cmds = expected(lines, "marlin")
+    rx = bytes(emu.received)
+    probe = rx.index(marlin_frame(100, "M105")) + len(marlin_frame(100, "M105"))
+    after = rx.index(marlin_frame(101, cmds[99])) + len(marlin_frame(101, cmds[99]))
+    # the probe at the second `wait` (N99 at the head), given up at the second after it
+    assert sum(n < probe for n in heard) == 2
+    assert sum(probe <= n < after for n in heard) == (0 if temps_on_ok else 2)
     assert bytes(emu.received) == (
         b"N0 M110 N0*125\n" + b"".join(marlin_frame(i, t) for i, t in enumerate(cmds[:99], 1))
         + marlin_frame(100, "M105")
