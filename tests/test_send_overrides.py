@@ -212,13 +212,20 @@ def test_the_resume_key_is_the_cycle_start_and_arrows_are_not():
     assert OverrideKeys().translate("\x1b[5~\x1b[6~\x1b[3~") == b""
 
 
-def test_a_feed_hold_is_resumed_from_the_terminal_s_key(tmp_path):
+@pytest.mark.parametrize("held, report_buffer", [("Hold:0", True), ("Hold:0", False),
+                                                  ("Door:0", True)])
+def test_a_feed_hold_is_resumed_from_the_terminal_s_key(tmp_path, held, report_buffer):
     """The machine's feed hold in mid-job (no M0 anywhere): only its own cycle-start button
     resumed it, the `~` key was filtered out with the other non-override bytes. The key now
-    reaches GRBL once, the job completes, and nothing else changes on the wire."""
+    reaches GRBL once, the job completes, and nothing else changes on the wire. Without Bf
+    (no pause to tell it from) and at a closed safety door (`Door:0`, which `~` resumes in
+    GRBL 1.1 as a hold) alike."""
     lines = _moves("G1", 60)
     path = write(tmp_path, lines)
-    emu = grbl(speed=20.0)
+    emu = grbl(speed=20.0, report_buffer=report_buffer)
+    if held == "Door:0":            # the emulator has no door: its hold reported as a closed one
+        status = emu._status
+        emu._status = lambda: status().replace("<Hold:0|", "<Door:0|")
     shown: list[str] = []
     master, slave = os.openpty()
     events: dict[str, int] = {}
@@ -230,7 +237,7 @@ def test_a_feed_hold_is_resumed_from_the_terminal_s_key(tmp_path):
         with emu._lock:
             emu.on_byte(0x21)                                  # feed hold on the machine
             events["held_after"] = len(emu.executed)
-        while time.monotonic() < end and "Hold:0" not in shown:
+        while time.monotonic() < end and held not in shown:
             time.sleep(0.005)                                  # the display shows the hold
         events["executed_in_hold"] = len(emu.executed)
         os.write(master, b"~")                                 # the operator's key
@@ -245,7 +252,7 @@ def test_a_feed_hold_is_resumed_from_the_terminal_s_key(tmp_path):
         os.close(slave)
     assert stop is None, stop
     assert res.completed and emu.executed == expected(lines, "grbl")
-    assert events["executed_in_hold"] == events["held_after"]  # it really stood still
+    assert held in shown and events["executed_in_hold"] == events["held_after"]  # stood still
     assert emu.events.index("hold") < emu.events.index("resume")
     wire = bytes(emu.received).replace(b"?", b"")
     assert wire.count(b"~") == 1
@@ -272,7 +279,8 @@ def test_the_resume_key_never_resumes_the_program_pause(tmp_path, report_buffer)
     wire = bytes(emu.received).replace(b"?", b"")
     assert wire == asked[0] + b"~" + wire[len(asked[0]) + 1:].replace(b"~", b"")  # the prompt's
     assert f"pause at line {lines.index('M0') + 1}: {TOOL_CHANGE_MSG}" in res.messages
-    assert emu.log == expected(lines, "grbl")
+    assert not [w for w in res.warnings if w.startswith("~ not sent")]   # the pause's own ~
+    assert emu.log == expected(lines, "grbl")                            # went: nothing held
 
 
 def test_the_resume_key_is_refused_where_the_hold_may_be_the_pause(tmp_path):
