@@ -565,6 +565,7 @@ def test_a_hard_limit_whose_alarm_line_was_lost_stops_as_silence_and_resumes_onl
     stop = _stop_or_give_up(emu, path)
     assert f"lost ALARM:{code}" in emu.events and "critical" in emu.events
     assert emu.status_unanswered >= 5                   # polled at 5 Hz, answered never
+    assert emu.status_unanswered <= bytes(emu.received).count(b"?")   # each `?` counted once
     assert emu.errors == []                             # nothing parsed after the alarm: no error:9
     assert emu.log == expected(lines, "grbl")[:149]     # $I and 149 lines acknowledged
     assert str(stop).startswith(f"{path}:149: GRBL stopped answering for 5 s")
