@@ -394,3 +394,22 @@ def test_an_escape_start_is_carried_for_a_second_and_no_longer(monkeypatch, late
     finally:
         os.close(master)
         os.close(slave)
+
+
+@pytest.mark.parametrize("key, sent", [(b"+", b"\x91"), (b"~", b"~"), (b"[A", b"")])
+def test_the_esc_key_pressed_alone_does_not_swallow_the_next_key(monkeypatch, key, sent):
+    # Esc read alone, then `+` half a second later: carried, the ESC made it `ESC +` (Alt-+,
+    # no key) and the override was lost. Only a `[` or `O` (a terminal key's sequence, cut
+    # after its ESC) continues a carried lone ESC.
+    clock = _clocked_keys(monkeypatch)
+    master, slave = os.openpty()
+    try:
+        with OverrideKeys(slave) as keys:
+            os.write(master, b"\x1b")
+            assert keys() == b""
+            clock[0] += 0.5
+            os.write(master, key)
+            assert keys() == sent
+    finally:
+        os.close(master)
+        os.close(slave)

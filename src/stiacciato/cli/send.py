@@ -105,7 +105,10 @@ class OverrideKeys:
                 break
             data += more
         text, now = data.decode("ascii", "replace"), time.monotonic()
-        if self._cut is not None and now - self._cut[1] <= ESCAPE_CARRY_S:
+        # a lone ESC goes on only into a terminal key's `[` or `O`: followed by anything else it
+        # was the Esc key, and carried it would swallow the next key (`ESC +` is Alt-+)
+        if self._cut is not None and now - self._cut[1] <= ESCAPE_CARRY_S and \
+                (self._cut[0] != "\x1b" or text.startswith(("[", "O"))):
             text = self._cut[0] + text
         cut = _UNFINISHED.search(text)
         self._cut = (cut.group(0), now) if cut else None
