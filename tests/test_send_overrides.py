@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
 import time
@@ -350,31 +351,34 @@ def test_a_resume_key_pressed_while_it_cuts_never_ends_a_later_feed_hold(tmp_pat
     assert b"~" not in bytes(emu.received)                     # the stale key never went
 
 
+@contextlib.contextmanager
 def _clocked_keys(monkeypatch):
-    """OverrideKeys on a pty with the clock it reads for ESCAPE_CARRY_S set by the test."""
+    """OverrideKeys on a pty with the clock it reads for ESCAPE_CARRY_S set by the test: yields
+    `press(bytes) -> the bytes the keys became` and the clock (a one-item list)."""
     import types
     from stiacciato.cli import send as send_cli
     clock = [100.0]
     monkeypatch.setattr(send_cli, "time", types.SimpleNamespace(monotonic=lambda: clock[0]))
-    return clock
+    master, slave = os.openpty()
+    try:
+        with OverrideKeys(slave) as keys:
+            def press(data: bytes) -> bytes:
+                os.write(master, data)
+                return keys()
+            yield press, clock
+    finally:
+        os.close(master)
+        os.close(slave)
 
 
 def test_an_escape_sequence_cut_over_three_reads_is_still_no_key(monkeypatch):
     # ESC, `[`, `5~` each read alone (a slow link): the carried start grows read by read; kept
     # from the new bytes alone it was dropped at the second read and PgUp's `~` resumed a hold
-    clock = _clocked_keys(monkeypatch)
-    master, slave = os.openpty()
-    try:
-        with OverrideKeys(slave) as keys:
-            for part in (b"\x1b", b"[", b"5~"):
-                os.write(master, part)
-                assert keys() == b"", part
-                clock[0] += 0.2
-            os.write(master, b"~")
-            assert keys() == b"~"
-    finally:
-        os.close(master)
-        os.close(slave)
+    with _clocked_keys(monkeypatch) as (press, clock):
+        for part in (b"\x1b", b"[", b"5~"):
+            assert press(part) == b"", part
+            clock[0] += 0.2
+        assert press(b"~") == b"~"
 
 
 @pytest.mark.parametrize("later, after", [(1.0, b""), (1.001, b"~")])
@@ -382,18 +386,10 @@ def test_an_escape_start_is_carried_for_a_second_and_no_longer(monkeypatch, late
     # up to ESCAPE_CARRY_S (1 s: an ssh link's worst stall, far shorter than a person's two
     # keys) the next read finishes the cut sequence, its `~` no key; after it the start is
     # dropped and a `~` of its own is the cycle start
-    clock = _clocked_keys(monkeypatch)
-    master, slave = os.openpty()
-    try:
-        with OverrideKeys(slave) as keys:
-            os.write(master, b"\x1b[5")
-            assert keys() == b""
-            clock[0] += later
-            os.write(master, b"~")
-            assert keys() == after
-    finally:
-        os.close(master)
-        os.close(slave)
+    with _clocked_keys(monkeypatch) as (press, clock):
+        assert press(b"\x1b[5") == b""
+        clock[0] += later
+        assert press(b"~") == after
 
 
 @pytest.mark.parametrize("key, sent", [(b"+", b"\x91"), (b"~", b"~"), (b"[A", b"")])
@@ -401,15 +397,7 @@ def test_the_esc_key_pressed_alone_does_not_swallow_the_next_key(monkeypatch, ke
     # Esc read alone, then `+` half a second later: carried, the ESC made it `ESC +` (Alt-+,
     # no key) and the override was lost. Only a `[` or `O` (a terminal key's sequence, cut
     # after its ESC) continues a carried lone ESC.
-    clock = _clocked_keys(monkeypatch)
-    master, slave = os.openpty()
-    try:
-        with OverrideKeys(slave) as keys:
-            os.write(master, b"\x1b")
-            assert keys() == b""
-            clock[0] += 0.5
-            os.write(master, key)
-            assert keys() == sent
-    finally:
-        os.close(master)
-        os.close(slave)
+    with _clocked_keys(monkeypatch) as (press, clock):
+        assert press(b"\x1b") == b""
+        clock[0] += 0.5
+        assert press(key) == sent
