@@ -427,7 +427,7 @@ def test_pause_print_on_the_printer_s_display_holds_the_stream_until_it_resumes(
     # `//action:pause` (ahead of N100's ok): not a byte until `//action:resume`, then the rest
     lines = printer_lines(300)
     emu = marlin(faults=Faults(lcd_pause_after=101))
-    res, stop = run(emu, write(tmp_path, lines, "p.gcode"), "marlin")
+    res, stop = run_or_give_up(emu, write(tmp_path, lines, "p.gcode"), "marlin", 60.0)
     assert stop is None, stop
     assert emu.lcd_pause_rx == b""
     assert _file_cmds(emu) == expected(lines, "marlin")
@@ -441,7 +441,7 @@ def test_a_pause_the_firmware_ran_itself_holds_the_stream_until_it_says_resumed(
     # and holds back until `//action:resumed`
     lines = printer_lines(300)
     emu = marlin(faults=Faults(firmware_pause_after=101))
-    res, stop = run(emu, write(tmp_path, lines, "p.gcode"), "marlin")
+    res, stop = run_or_give_up(emu, write(tmp_path, lines, "p.gcode"), "marlin", 60.0)
     assert stop is None, stop
     assert emu.lcd_pause_rx == b""                          # not a byte while it was paused
     assert _file_cmds(emu) == expected(lines, "marlin")
