@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import select
 import threading
 import time
 
@@ -364,6 +365,9 @@ def _clocked_keys(monkeypatch):
         with OverrideKeys(slave) as keys:
             def press(data: bytes) -> bytes:
                 os.write(master, data)
+                # a pty hands the bytes on through the kernel's flush work: wait until they
+                # are there (a loaded machine can take a while), then read as the job does
+                assert select.select([slave], [], [], 10)[0], data
                 return keys()
             yield press, clock
     finally:
