@@ -38,3 +38,22 @@ def dome_and_box(mm: float = 0.2, rows: int = 200, cols: int = 260) -> Relief:
 def cnc(*tools: Tool, stock: float = 20.0, tol: float = 0.05) -> Cnc:
     return Cnc(safe_z_mm=5.0, stock_thickness_mm=stock,
                tools=tools or (tool("flat", 6.0), tool("ball", 3.0)), tolerance_mm=tol)
+
+
+def ball_rise(r_mm, radius: float = 1.5):
+    """Height of a ball's surface above its tip at r from its axis: R - sqrt(R^2 - r^2)."""
+    return radius - np.sqrt(radius * radius - np.asarray(r_mm, dtype=np.float64) ** 2)
+
+
+def grooves(widths: tuple[int, ...], depths: tuple[float, ...], mm: float = 0.1, rows: int = 40,
+            gap: int = 30, top: float = 3.0) -> tuple[Relief, list[slice]]:
+    """A plate with straight grooves the length of it (columns), `gap` pixels of plate between
+    them and beside them: the grooves' column slices too."""
+    cols = gap + sum(w + gap for w in widths)
+    z = np.full((rows, cols), top, np.float32)
+    where, c = [], gap
+    for w, d in zip(widths, depths):
+        z[:, c: c + w] = np.float32(top - d)
+        where.append(slice(c, c + w))
+        c += w + gap
+    return relief(z, mm, float(z.min())), where
