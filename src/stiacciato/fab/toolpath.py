@@ -468,21 +468,62 @@ def _line_sweep(at: np.ndarray, off: int, tool: Tool, mm_per_px: float) -> np.nd
 
 def _nearest_first(runs: list[np.ndarray]) -> list[np.ndarray]:
     """The runs in a chain, each next the one whose end lies nearest (run backwards if its end
-    is the nearer): a ring of stock round a pillar is followed round, not crossed at each line."""
+    is the nearer): a ring of stock round a pillar is followed round, not crossed at each line.
+
+    Exactly the greedy scan over all runs it replaces (the first run at the least np.hypot
+    distance of either end, its start winning a tie), but k-d trees find the few ends worth
+    measuring instead of measuring every end at each step, which was quadratic (9-20 s of a
+    24 MP relief's G-code). Tree distances differ from np.hypot's by a few ulps, so every end
+    within 1e-6 of the nearest is measured again as the scan did: near-ties resolve alike."""
     if len(runs) < 3:
         return runs
+    from scipy.spatial import cKDTree
+
+    n = len(runs)
     starts = np.array([r[0, :2] for r in runs])
     ends = np.array([r[-1, :2] for r in runs])
-    todo = np.ones(len(runs), dtype=bool)
+    pts = np.concatenate([starts, ends]).astype(np.float64)    # point p is an end of run p % n
+    # each step starts at an end (the last run's far one): the 16 nearest ends of every end in
+    # one query; a step whose nearest ends are all chained asks a tree of the others instead
+    big = min(16, 2 * n)
+    nd, nj = (a.tolist() for a in cKDTree(pts).query(pts, big))
+    todo = [True] * n                   # plain lists: each step reads a few dozen of them
     todo[0] = False
     out = [runs[0]]
-    for _ in range(len(runs) - 1):
+    ids = [e for e in range(2 * n) if e % n]    # the tree's points, run 0's ends left out
+    tree, dead = None, 0
+    p = n
+    for _ in range(n - 1):
         at = out[-1][-1, :2]
-        ds = np.where(todo, np.hypot(*(starts - at).T), np.inf)
-        de = np.where(todo, np.hypot(*(ends - at).T), np.inf)
-        i = int(np.argmin(np.minimum(ds, de)))
+        near = [(q, i % n) for q, i in zip(nd[p], nj[p])]
+        complete = big == 2 * n
+        k = 32
+        while True:
+            live = [(q, i) for q, i in near if todo[i]]
+            if live:
+                # tree distances differ from np.hypot's by a few ulps: take all within 1e-6
+                lim = live[0][0] * (1.0 + 1e-6) + 1e-9
+                if near[-1][0] > lim or complete:
+                    break
+            if tree is None or 2 * dead > len(ids):     # drop the chained ends: rebuild
+                ids = [e for e in ids if todo[e % n]]
+                tree, dead = cKDTree(pts[ids]), 0
+            kk = min(k, len(ids))
+            d, j = tree.query(pts[p], kk)
+            near = [(q, ids[r] % n) for q, r in zip(np.atleast_1d(d).tolist(),
+                                                    np.atleast_1d(j).tolist())]
+            complete = kk == len(ids)
+            k *= 4
+        cand = np.array(sorted({i for q, i in live if q <= lim}))    # the first index wins
+        ds = np.hypot(*(starts[cand] - at).T)
+        de = np.hypot(*(ends[cand] - at).T)
+        w = int(np.argmin(np.minimum(ds, de)))
+        i = int(cand[w])
         todo[i] = False
-        out.append(runs[i] if ds[i] <= de[i] else runs[i][::-1].copy())
+        forward = bool(ds[w] <= de[w])
+        out.append(runs[i] if forward else runs[i][::-1].copy())
+        p = n + i if forward else i
+        dead += 2
     return out
 
 
