@@ -131,26 +131,39 @@ def test_an_escape_sequence_cut_by_the_read_is_still_no_key():
         os.close(slave)
 
 
-@pytest.mark.parametrize("rest,after", [(b"5~", b""), (b"A+", b"\x91")])
-def test_an_escape_sequence_cut_past_the_read_s_wait_is_finished_by_the_next_read(rest, after):
-    # over a slow link the sequence's end (PgUp's `5~`) can come after the read's 30 ms: read
-    # alone, its `~` was GRBL's cycle start and resumed a feed hold the operator had pressed
+@contextlib.contextmanager
+def _clocked_keys(monkeypatch):
+    """OverrideKeys on a pty with the clock it reads for ESCAPE_CARRY_S set by the test: yields
+    `press(bytes) -> the bytes the keys became` and the clock (a one-item list)."""
+    import types
+    from stiacciato.cli import send as send_cli
+    clock = [100.0]
+    monkeypatch.setattr(send_cli, "time", types.SimpleNamespace(monotonic=lambda: clock[0]))
     master, slave = os.openpty()
     try:
         with OverrideKeys(slave) as keys:
-            os.write(master, b"\x1b[")
-            time.sleep(0.05)
-            assert keys() == b""
-            time.sleep(0.2)                                     # well past the read's wait
-            os.write(master, rest)
-            time.sleep(0.05)
-            assert keys() == after
-            os.write(master, b"~")                              # a ~ of its own resumes
-            time.sleep(0.05)
-            assert keys() == b"~"
+            def press(data: bytes) -> bytes:
+                os.write(master, data)
+                # a pty hands the bytes on through the kernel's flush work: wait until they
+                # are there (a loaded machine can take a while), then read as the job does
+                assert select.select([slave], [], [], 10)[0], data
+                return keys()
+            yield press, clock
     finally:
         os.close(master)
         os.close(slave)
+
+
+@pytest.mark.parametrize("rest,after", [(b"5~", b""), (b"A+", b"\x91")])
+def test_an_escape_sequence_cut_past_the_read_s_wait_is_finished_by_the_next_read(
+        monkeypatch, rest, after):
+    # over a slow link the sequence's end (PgUp's `5~`) can come after the read's 30 ms: read
+    # alone, its `~` was GRBL's cycle start and resumed a feed hold the operator had pressed
+    with _clocked_keys(monkeypatch) as (press, clock):
+        assert press(b"\x1b[") == b""
+        clock[0] += 0.2                                         # well past the read's wait
+        assert press(rest) == after
+        assert press(b"~") == b"~"                              # a ~ of its own resumes
 
 
 _BACKGROUND = r"""
@@ -350,29 +363,6 @@ def test_a_resume_key_pressed_while_it_cuts_never_ends_a_later_feed_hold(tmp_pat
     assert res.completed and emu.executed == expected(lines, "grbl")
     assert events["key"] < events["held_after"] == events["executed_in_hold"]
     assert b"~" not in bytes(emu.received)                     # the stale key never went
-
-
-@contextlib.contextmanager
-def _clocked_keys(monkeypatch):
-    """OverrideKeys on a pty with the clock it reads for ESCAPE_CARRY_S set by the test: yields
-    `press(bytes) -> the bytes the keys became` and the clock (a one-item list)."""
-    import types
-    from stiacciato.cli import send as send_cli
-    clock = [100.0]
-    monkeypatch.setattr(send_cli, "time", types.SimpleNamespace(monotonic=lambda: clock[0]))
-    master, slave = os.openpty()
-    try:
-        with OverrideKeys(slave) as keys:
-            def press(data: bytes) -> bytes:
-                os.write(master, data)
-                # a pty hands the bytes on through the kernel's flush work: wait until they
-                # are there (a loaded machine can take a while), then read as the job does
-                assert select.select([slave], [], [], 10)[0], data
-                return keys()
-            yield press, clock
-    finally:
-        os.close(master)
-        os.close(slave)
 
 
 def test_an_escape_sequence_cut_over_three_reads_is_still_no_key(monkeypatch):
