@@ -119,14 +119,13 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
             warnings.append(f"nothing had been {'cut' if protocol == 'grbl' else 'printed'} by "
                             f"line {floor}: the file is sent again from the start")
             floor = 0
-        if state.position_lost and floor > 0 and "killed" in state.lost_why:
-            raise StiacciatoError("the printer was killed in the middle of the print (its "
-                                  "steppers let go, and only a reset brings it back) and lost "
-                                  "its position: this print cannot be resumed", file=jpath)
         if state.position_lost and floor > 0:
-            raise StiacciatoError("the printer restarted (in the middle of the print, or when "
-                                  "an earlier resume opened the port) and lost its position: "
-                                  "this print cannot be resumed", file=jpath)
+            how = ("was killed in the middle of the print (its steppers let go, and only a "
+                   "reset brings it back)" if "killed" in state.lost_why else
+                   "restarted (in the middle of the print, or when an earlier resume opened "
+                   "the port)")
+            raise StiacciatoError(f"the printer {how} and lost its position: this print "
+                                  "cannot be resumed", file=jpath)
         if protocol == "marlin" and fresh:
             pre = []    # a new print from its own start G-code: none of a resume's risks
         elif protocol == "marlin":
