@@ -23,6 +23,8 @@ from __future__ import annotations
 import re
 import time
 from collections import deque
+from dataclasses import dataclass, field
+from typing import NoReturn
 
 from ..errors import StiacciatoError
 from ..gcode_words import writes_grbl_eeprom
@@ -93,6 +95,47 @@ class _Stop(Exception):
         self.line = line or None          # 0: no file line acknowledged yet, nothing to name
         self.reset = reset
         self.kind = kind
+
+
+@dataclass(slots=True)
+class _Run:
+    """The stream loop's state for one pass (the job, or a `$C` check): what is out and owed,
+    and the clocks and message counts the handlers judge by, in one place they share."""
+
+    items: list[Line]
+    check: bool                      # a `$C` pass: nothing credited, no pauses, no keys
+    limit: int                       # bytes that may be unacknowledged in GRBL's ring
+    pause_pos: dict[int, tuple[float | None, ...]]   # where the program stands at each pause
+    jogs: bool                       # the file has `$J=` lines: error:9 is GRBL in a jog too
+    next_poll: float                 # when the next `?` is due
+    last_ack_t: float                # the last ok
+    last_rx_t: float                 # the last message of any kind
+    last_sync_t: float               # the last time every line sent was acknowledged
+    pending: deque[tuple[int, int]] = field(default_factory=deque)  # (item index, bytes) owed
+    inflight: int = 0                # their bytes
+    i: int = 0                       # the next item to send
+    acked_motion: deque[int] = field(default_factory=lambda: deque(maxlen=64))
+    sync_wait: bool = False          # a `$` or EEPROM-writing line is out: nothing else goes
+    # polling off, the machine may say nothing for long (a slow move): silence is a `?`
+    # unanswered, from the first sent since the last message received
+    asked_t: float | None = None
+    idle_since_ack: int = 0
+    idle_t: float | None = None      # the first empty-Idle report since the last ok
+    synced_at: int = 0               # items[:synced_at] all acknowledged
+    # Freshness by arrival order, not by clock: GRBL answers in order, so a status report
+    # that arrives after an `ok` was made after it. Numbers count the messages received.
+    rx_n: int = 0
+    ack_n: int = 0                   # the last ok/error
+    status_n: int = -1               # the last status report
+    asked_n: int | None = None       # when the `?` for a `$` line went out
+    held_at: int = -1                # item index of the pause already handled
+    # the operator's `~` key, not yet judged: rx_n as it was pressed (judged on a report
+    # received since then, and since the last ok)
+    resume_asked: int | None = None
+
+    @property
+    def n(self) -> int:
+        return len(self.items)
 
 
 class GrblStreamer(Streamer):
@@ -260,37 +303,35 @@ class GrblStreamer(Streamer):
         return self.result(True, None)
 
     def _stream(self, items: list[Line], check: bool) -> None:
-        n = len(items)
+        """Send `items` and read what GRBL says until every line is acknowledged (and, for the
+        job, the machine idle with its planner empty); any stop raises `_Stop`. Each turn: the
+        operator's keys, then the buffer filled, a status poll if one is due, one message read
+        and handed to the handler for its kind."""
+        run = self._begin(items, check)
+        while True:
+            if self.cancel.requested:
+                raise _Stop(self.cancel.reason, self._acked_line, kind="cancel")
+            if self.controls is not None and not check:
+                self._send_keys(run)
+            self._fill(run)
+            now, poll_dt = self._poll(run)
+            if self._finished(run):
+                return
+            timeout = 0.05 if poll_dt is None else max(0.0, min(run.next_poll - now, 0.05))
+            msg = self.link.get(timeout)
+            now = time.monotonic()
+            if msg is None:
+                self._on_silence(run, now)
+            else:
+                self._on_message(run, msg, now)
+
+    def _begin(self, items: list[Line], check: bool) -> _Run:
+        """The loop's state for `items`, once every line is known to fit GRBL's buffers."""
         self._items = items
         self._last_line = max((ln.number for ln in items), default=0)
         self._acked_line = self._floor
-        pending: deque[tuple[int, int]] = deque()   # (item index, bytes) awaiting ok/error
-        inflight = 0
-        i = 0
-        acked_motion: deque[int] = deque(maxlen=64)
-        sync_wait = False                # a `$` or EEPROM-writing line is out: nothing else goes
-        next_poll = time.monotonic()
-        last_ack_t = time.monotonic()
-        last_rx_t = time.monotonic()
-        # polling off, the machine may say nothing for long (a slow move): silence is a `?`
-        # unanswered, from the first sent since the last message received
-        asked_t: float | None = None
-        idle_since_ack = 0
-        idle_t: float | None = None      # the first empty-Idle report since the last ok
-        last_sync_t = time.monotonic()
-        synced_at = 0                                # items[:synced_at] all acknowledged
-        # Freshness by arrival order, not by clock: GRBL answers in order, so a status report
-        # that arrives after an `ok` was made after it. Numbers count the messages received.
-        rx_n = 0
-        ack_n = 0                                    # the last ok/error
-        status_n = -1                                # the last status report
-        asked_n: int | None = None                   # when the `?` for a `$` line went out
-        held_at = -1                                 # item index of the pause already handled
-        # the operator's `~` key, not yet judged: rx_n as it was pressed (judged on a report
-        # received since then, and since the last ok)
-        resume_asked: int | None = None
-        pauses = self.program.pauses
-        pause_pos = _positions_at(items, pauses)     # where the program stands at each pause
+        start = time.monotonic()
+        pause_pos = _positions_at(items, self.program.pauses)
         jogs = any(ln.text.startswith("$J=") for ln in items)   # error:9 is GRBL in a jog too
         self.acked = self.sent = 0
         for ln in items:
@@ -302,197 +343,270 @@ class GrblStreamer(Streamer):
         longest = max((len(ln.text) + 1 for ln in items), default=1)
         reserve = longest if self.reserve is None else self.reserve
         limit = max(self.rx_buffer - reserve, min(longest, self.rx_buffer))
-        while True:
-            if self.cancel.requested:
-                raise _Stop(self.cancel.reason, self._acked_line, kind="cancel")
-            if self.controls is not None and not check:
-                keys = self.controls()
-                wanted = bytes(b for b in keys if b in OVERRIDES)
-                if CYCLE_START[0] in keys and resume_asked is None:
-                    resume_asked = rx_n
-                    if self.poll_dt is None:        # polling off: ask now, or a report made
-                        self._write(b"?")           # in a later hold would judge it
-                        asked_t = asked_t or time.monotonic()
-                if resume_asked is not None and status_n > max(ack_n, resume_asked):
-                    resume_asked = None             # a report since the key and the last ok
-                    wanted += self._resume_key(items, pending, held_at, pause_pos)
-                if wanted:                      # realtime: outside the buffer's count
-                    self._write(wanted)
-            # 1. fill the controller's buffer, unless it is time to let every line be acknowledged
-            hold_back = self.sync_s is not None and bool(pending) and \
-                time.monotonic() - last_sync_t >= self.sync_s
-            while i < n and not sync_wait and not hold_back:
-                text = items[i].text
-                if text.startswith("$"):
-                    # `$` goes send-and-wait, on an idle machine (else error:8): every line
-                    # before it acknowledged, then Idle in a report asked for after that.
-                    if pending:
-                        break
-                    if not check:
-                        if asked_n is None:
-                            self._write(b"?")
-                            asked_t = asked_t or time.monotonic()
-                            asked_n = rx_n
-                            next_poll = time.monotonic() + (self.poll_dt or SYNC_POLL_S)
-                            break
-                        if not (status_n > asked_n and self.status is not None
-                                and self.status.state == "Idle"):
-                            break
-                    sync_wait = True
-                    asked_n = None
-                elif self.mode == "wait" and pending:
+        return _Run(items, check, limit, pause_pos, jogs, next_poll=start, last_ack_t=start,
+                    last_rx_t=start, last_sync_t=start)
+
+    def _ask(self, run: _Run, now: float) -> None:
+        """A `?`: the silence that counts towards `status_timeout` starts at the first one
+        unanswered (with polling off the machine may say nothing for long)."""
+        self._write(b"?")
+        run.asked_t = run.asked_t or now
+
+    # -- outgoing: keys and lines ----------------------------------------------------------
+    def _send_keys(self, run: _Run) -> None:
+        """The operator's override keys go at once (realtime: outside the buffer's count); a `~`
+        waits to be judged on a status report received since it was pressed and since the last
+        ok, so that it never resumes a program pause (`_resume_key`)."""
+        keys = self.controls()
+        wanted = bytes(b for b in keys if b in OVERRIDES)
+        if CYCLE_START[0] in keys and run.resume_asked is None:
+            run.resume_asked = run.rx_n
+            if self.poll_dt is None:        # polling off: ask now, or a report made
+                self._ask(run, time.monotonic())   # in a later hold would judge it
+        if run.resume_asked is not None and run.status_n > max(run.ack_n, run.resume_asked):
+            run.resume_asked = None             # a report since the key and the last ok
+            wanted += self._resume_key(run.items, run.pending, run.held_at, run.pause_pos)
+        if wanted:
+            self._write(wanted)
+
+    def _fill(self, run: _Run) -> None:
+        """Fill the controller's buffer, unless it is time to let every line be acknowledged
+        (`sync_s`), a `$` or EEPROM-writing line is out, or send-and-wait has one out."""
+        hold_back = self.sync_s is not None and bool(run.pending) and \
+            time.monotonic() - run.last_sync_t >= self.sync_s
+        while run.i < run.n and not run.sync_wait and not hold_back:
+            text = run.items[run.i].text
+            if text.startswith("$"):
+                if not self._dollar_ready(run):
                     break
-                data = text.encode("ascii") + b"\n"
-                if inflight + len(data) > limit:
-                    break
-                self._write(data)
-                pending.append((i, len(data)))
-                inflight += len(data)
-                if items[i].number:
-                    self.sent += 1
-                i += 1
-                if writes_grbl_eeprom(text):
-                    sync_wait = True             # bytes arriving during its write are lost
-                    break
-                if self.mode == "wait":
-                    break
-            now = time.monotonic()
-            # Even with polling off, what the machine does next is only known from a report:
-            # at the end, before a `$` line, at a program pause, and when an ok is overdue.
-            waiting = (i >= n and not pending) or asked_n is not None or (
-                bool(pending) and items[pending[0][0]].number in pauses)
-            overdue = bool(pending) and now - last_ack_t > self.stall
-            poll_dt = self.poll_dt or (SYNC_POLL_S if waiting and not check or overdue else None)
-            if poll_dt is not None and now >= next_poll:
-                self._write(b"?")
-                asked_t = asked_t or now
-                next_poll = now + poll_dt
-            if i >= n and not pending:
-                if check or (self.status is not None and self.status.state == "Idle"
-                             and status_n > ack_n
-                             and (self.status.planner_free in (None, self.planner_blocks))):
-                    if not check:
-                        self._complete = max(self._complete, self._last_line)
-                    return
-            # 2. read what the controller says
-            timeout = 0.05 if poll_dt is None else max(0.0, min(next_poll - now, 0.05))
-            msg = self.link.get(timeout)
-            now = time.monotonic()
-            if msg is None:
-                since = last_rx_t if self.poll_dt is not None else asked_t
-                if since is not None and now - since > self.status_timeout:
-                    raise _Stop(f"{STOPPED_ANSWERING} for {self.status_timeout:g} s (a hard "
-                                "or soft limit alarm halts it so, its ALARM line lost on the "
-                                "wire; or it hung)", self._acked_line, reset=True,
-                                kind="lost")
-                continue
-            rx_n += 1
-            last_rx_t, asked_t = now, None
-            if msg == "ok" or msg.startswith("error:"):
-                if not pending:
-                    self.warn(f"'{msg}' with no line outstanding (ignored)")
-                    continue
-                idx, nbytes = pending.popleft()
-                inflight -= nbytes
-                ln = items[idx]
-                if items[idx].text.startswith("$") or writes_grbl_eeprom(items[idx].text):
-                    sync_wait = False
-                if msg.startswith("error:"):
-                    code = code_of(msg)
-                    where = ln.number or None
-                    why = f"GRBL error:{code} ({error_text(code)}) on '{ln.text}'"
-                    if code == 9 and not jogs:
-                        # locked out in alarm (or a jog, and the file has none): an alarm whose
-                        # line was lost; the lines GRBL still held say so before any report
-                        raise _Stop(f"{why}: GRBL is in alarm and {_UNSEEN_WHY}", where,
-                                    kind="alarm")
-                    raise _Stop(why, where, kind="error")
-                if ln.number:
-                    self.acked += 1
-                last_ack_t = now
-                ack_n = rx_n
-                asked_n = None                    # a later report is needed now
-                idle_since_ack = 0
-                idle_t = None
-                if not pending:
-                    last_sync_t, synced_at = now, i
-                if check:
-                    continue
-                if ln.number:
-                    self._acked_line = ln.number
-                if not pending:
-                    # every line sent is acknowledged: the counts provably agree here, and every
-                    # line up to this one reached the controller
-                    self._sync_line = self._acked_line
-                if idx == held_at:
-                    # the pause's ok: all before it reached GRBL (it held at this very M0) and ran
-                    self._sync_line = max(self._sync_line, ln.number)
-                    synced_at = max(synced_at, idx + 1)
-                if ln.is_motion:
-                    acked_motion.append(idx)
-                self._update_complete(idx, acked_motion, None)
-                if idx == held_at and ln.number > self._complete:
-                    self._complete = ln.number    # the pause's ok: all before it has run
-                if self.journal and ln.number:
-                    self.journal.ack(ln.number, self._complete)
-                self.progress.line = self._acked_line
-                self.progress.complete = self._complete
-                self._emit()
-                continue
-            st = self._take_status(msg)
-            if st is not None and st.state.startswith("Alarm"):
-                raise _Stop(f"GRBL is in alarm (its status report says {st.state}; "
-                            f"{_UNSEEN_WHY})", self._acked_line, kind="alarm")
-            if st is not None:
-                status_n = rx_n
-                if not check:
-                    self._update_complete(self._last_acked_idx(pending, i), acked_motion, st)
-                    if self.journal:
-                        self.journal.set_complete(self._complete)
-                # A line lost on the wire: the controller sits idle, its planner and ring empty,
-                # yet owes us an ok. GRBL 1.1 says Idle during a G4 too, its ok still owed, so
-                # the stall is timed from the first such report, not from the last ok (the
-                # moves planned before the G4 may have run for minutes since), plus the dwell.
-                empty = bool(pending) and st.state == ("Check" if check else "Idle") \
-                    and (st.rx_free is None or st.rx_free >= self._rx_empty) \
-                    and st.planner_free in (None, self.planner_blocks)
-                if not empty:
-                    idle_t = None
-                elif idle_t is None:
-                    idle_t = now
-                elif now - idle_t > self.stall + _dwell_s(items[pending[0][0]].text):
-                    idle_since_ack += 1
-                    if idle_since_ack >= 2:
-                        raise self._lost_line(items, synced_at, i, len(pending))
-                # At M0 GRBL holds (Hold:0) with the M0 its next line to acknowledge; it goes
-                # on at a cycle start, which only the operator may give. A feed hold before the
-                # M0 is reached looks alike: it is shown as a hold and waited out, not resumed.
-                if (held_at >= 0 and pending and pending[0][0] == held_at
-                        and st.state.split(":")[0] in ("Run", "Cycle")):
-                    held_at = -1                  # moving again: the hold was not the pause
-                if (not check and st.state == "Hold:0" and pending and pending[0][0] != held_at
-                        and items[pending[0][0]].number in pauses
-                        and self._at_pause(st, pause_pos.get(pending[0][0])) is True):
-                    held_at = pending[0][0]
-                    # the planner is empty: every line before the M0 has run (without Bf the
-                    # 15-block doubt would otherwise stand)
-                    why = self._hold_for_operator(items[held_at],
-                                                  lambda: self._write(CYCLE_START),
-                                                  self._number_before(held_at))
-                    if why is not None:
-                        raise _Stop(why, self._acked_line, kind="cancel")
-                    last_rx_t = last_ack_t = time.monotonic()   # the wait was not a stall
-                self._emit()
-                continue
-            if msg.startswith("ALARM:"):
-                code = code_of(msg)
-                raise _Stop(f"GRBL ALARM:{code} ({alarm_text(code)})", self._acked_line, kind="alarm")
-            if is_banner(msg):
-                raise _Stop(f"{RESTARTED_MID_JOB} (welcome banner received: the board "
-                            "reset): what was buffered is lost, and its machine position now "
-                            "counts from where the tool stood", self._acked_line, reset=False,
-                            kind="reset")
-            self.messages.append(msg)
+                run.sync_wait = True
+                run.asked_n = None
+            elif self.mode == "wait" and run.pending:
+                break
+            if not self._send_line(run, text):
+                break
+            if writes_grbl_eeprom(text):
+                run.sync_wait = True             # bytes arriving during its write are lost
+                break
+            if self.mode == "wait":
+                break
+
+    def _dollar_ready(self, run: _Run) -> bool:
+        """May the `$` line next go? It goes send-and-wait, on an idle machine (else error:8):
+        every line before it acknowledged, then Idle in a report asked for after that (the `?`
+        is sent here, the first time)."""
+        if run.pending:
+            return False
+        if run.check:
+            return True
+        if run.asked_n is None:
+            self._ask(run, time.monotonic())
+            run.asked_n = run.rx_n
+            run.next_poll = time.monotonic() + (self.poll_dt or SYNC_POLL_S)
+            return False
+        return (run.status_n > run.asked_n and self.status is not None
+                and self.status.state == "Idle")
+
+    def _send_line(self, run: _Run, text: str) -> bool:
+        """Write the next line if the buffer's count has room for it; False if it has not."""
+        data = text.encode("ascii") + b"\n"
+        if run.inflight + len(data) > run.limit:
+            return False
+        self._write(data)
+        run.pending.append((run.i, len(data)))
+        run.inflight += len(data)
+        if run.items[run.i].number:
+            self.sent += 1
+        run.i += 1
+        return True
+
+    def _poll(self, run: _Run) -> tuple[float, float | None]:
+        """A `?` if one is due; returns (now, the poll interval or None for no polling). Even
+        with polling off, what the machine does next is only known from a report: at the end,
+        before a `$` line, at a program pause, and when an ok is overdue."""
+        now = time.monotonic()
+        waiting = (run.i >= run.n and not run.pending) or run.asked_n is not None or (
+            bool(run.pending) and run.items[run.pending[0][0]].number in self.program.pauses)
+        overdue = bool(run.pending) and now - run.last_ack_t > self.stall
+        poll_dt = self.poll_dt or (SYNC_POLL_S if waiting and not run.check or overdue else None)
+        if poll_dt is not None and now >= run.next_poll:
+            self._ask(run, now)
+            run.next_poll = now + poll_dt
+        return now, poll_dt
+
+    def _finished(self, run: _Run) -> bool:
+        """All sent and acknowledged, and (for the job) a report since the last ok says Idle with
+        the planner empty: every line has run."""
+        if run.i < run.n or run.pending:
+            return False
+        if run.check:
+            return True
+        if (self.status is not None and self.status.state == "Idle" and run.status_n > run.ack_n
+                and (self.status.planner_free in (None, self.planner_blocks))):
+            self._complete = max(self._complete, self._last_line)
+            return True
+        return False
+
+    # -- incoming: one handler for each kind of line ---------------------------------------
+    def _on_silence(self, run: _Run, now: float) -> None:
+        """Nothing read: GRBL silent too long (polling on: since anything; off: since a `?`)
+        is halted in a limit alarm whose ALARM line was lost, or hung."""
+        since = run.last_rx_t if self.poll_dt is not None else run.asked_t
+        if since is not None and now - since > self.status_timeout:
+            raise _Stop(f"{STOPPED_ANSWERING} for {self.status_timeout:g} s (a hard "
+                        "or soft limit alarm halts it so, its ALARM line lost on the "
+                        "wire; or it hung)", self._acked_line, reset=True,
+                        kind="lost")
+
+    def _on_message(self, run: _Run, msg: str, now: float) -> None:
+        """Hand a line from GRBL to its kind's handler; the rest ([MSG:…], …) is kept for the
+        log."""
+        run.rx_n += 1
+        run.last_rx_t, run.asked_t = now, None
+        if msg == "ok" or msg.startswith("error:"):
+            self._on_ack(run, msg, now)
+            return
+        st = self._take_status(msg)
+        if st is not None:
+            self._on_status(run, st, now)
+            return
+        if msg.startswith("ALARM:"):
+            self._on_alarm(msg)
+        if is_banner(msg):
+            self._on_banner()
+        self.messages.append(msg)
+
+    def _on_ack(self, run: _Run, msg: str, now: float) -> None:
+        """`ok` or `error:N`: the oldest line out is answered, its bytes free in the ring (only
+        these two move the count)."""
+        if not run.pending:
+            self.warn(f"'{msg}' with no line outstanding (ignored)")
+            return
+        idx, nbytes = run.pending.popleft()
+        run.inflight -= nbytes
+        ln = run.items[idx]
+        if ln.text.startswith("$") or writes_grbl_eeprom(ln.text):
+            run.sync_wait = False
+        if msg.startswith("error:"):
+            self._on_error(run, msg, ln)
+        self._on_ok(run, idx, ln, now)
+
+    def _on_error(self, run: _Run, msg: str, ln: Line) -> NoReturn:
+        """`error:N` stops the job on the line GRBL refused."""
+        code = code_of(msg)
+        where = ln.number or None
+        why = f"GRBL error:{code} ({error_text(code)}) on '{ln.text}'"
+        if code == 9 and not run.jogs:
+            # locked out in alarm (or a jog, and the file has none): an alarm whose
+            # line was lost; the lines GRBL still held say so before any report
+            raise _Stop(f"{why}: GRBL is in alarm and {_UNSEEN_WHY}", where,
+                        kind="alarm")
+        raise _Stop(why, where, kind="error")
+
+    def _on_ok(self, run: _Run, idx: int, ln: Line, now: float) -> None:
+        """`ok` for items[idx]: counted, the stall and sync clocks restarted, and (in the job)
+        credited (`_credit_ok`)."""
+        if ln.number:
+            self.acked += 1
+        run.last_ack_t = now
+        run.ack_n = run.rx_n
+        run.asked_n = None                    # a later report is needed now
+        run.idle_since_ack = 0
+        run.idle_t = None
+        if not run.pending:
+            run.last_sync_t, run.synced_at = now, run.i
+        if run.check:
+            return
+        self._credit_ok(run, idx, ln)
+
+    def _credit_ok(self, run: _Run, idx: int, ln: Line) -> None:
+        """Where the job stands after the `ok` for items[idx]: acknowledged, where the counts
+        last agreed, complete, journalled and shown."""
+        if ln.number:
+            self._acked_line = ln.number
+        if not run.pending:
+            # every line sent is acknowledged: the counts provably agree here, and every
+            # line up to this one reached the controller
+            self._sync_line = self._acked_line
+        if idx == run.held_at:
+            # the pause's ok: all before it reached GRBL (it held at this very M0) and ran
+            self._sync_line = max(self._sync_line, ln.number)
+            run.synced_at = max(run.synced_at, idx + 1)
+        if ln.is_motion:
+            run.acked_motion.append(idx)
+        self._update_complete(idx, run.acked_motion, None)
+        if idx == run.held_at and ln.number > self._complete:
+            self._complete = ln.number    # the pause's ok: all before it has run
+        if self.journal and ln.number:
+            self.journal.ack(ln.number, self._complete)
+        self.progress.line = self._acked_line
+        self.progress.complete = self._complete
+        self._emit()
+
+    def _on_status(self, run: _Run, st: Status, now: float) -> None:
+        """A `<…>` report: an alarm stops the job; else it moves what is complete, and may show
+        a line lost on the wire or the machine held at a program pause."""
+        if st.state.startswith("Alarm"):
+            raise _Stop(f"GRBL is in alarm (its status report says {st.state}; "
+                        f"{_UNSEEN_WHY})", self._acked_line, kind="alarm")
+        run.status_n = run.rx_n
+        if not run.check:
+            self._update_complete(self._last_acked_idx(run.pending, run.i), run.acked_motion, st)
+            if self.journal:
+                self.journal.set_complete(self._complete)
+        self._watch_lost_line(run, st, now)
+        self._watch_pause(run, st)
+        self._emit()
+
+    def _watch_lost_line(self, run: _Run, st: Status, now: float) -> None:
+        """A line lost on the wire: the controller sits idle, its planner and ring empty,
+        yet owes us an ok. GRBL 1.1 says Idle during a G4 too, its ok still owed, so
+        the stall is timed from the first such report, not from the last ok (the
+        moves planned before the G4 may have run for minutes since), plus the dwell."""
+        empty = bool(run.pending) and st.state == ("Check" if run.check else "Idle") \
+            and (st.rx_free is None or st.rx_free >= self._rx_empty) \
+            and st.planner_free in (None, self.planner_blocks)
+        if not empty:
+            run.idle_t = None
+        elif run.idle_t is None:
+            run.idle_t = now
+        elif now - run.idle_t > self.stall + _dwell_s(run.items[run.pending[0][0]].text):
+            run.idle_since_ack += 1
+            if run.idle_since_ack >= 2:
+                raise self._lost_line(run.items, run.synced_at, run.i, len(run.pending))
+
+    def _watch_pause(self, run: _Run, st: Status) -> None:
+        """At M0 GRBL holds (Hold:0) with the M0 its next line to acknowledge; it goes
+        on at a cycle start, which only the operator may give. A feed hold before the
+        M0 is reached looks alike: it is shown as a hold and waited out, not resumed."""
+        pending = run.pending
+        if (run.held_at >= 0 and pending and pending[0][0] == run.held_at
+                and st.state.split(":")[0] in ("Run", "Cycle")):
+            run.held_at = -1                  # moving again: the hold was not the pause
+        if (not run.check and st.state == "Hold:0" and pending and pending[0][0] != run.held_at
+                and run.items[pending[0][0]].number in self.program.pauses
+                and self._at_pause(st, run.pause_pos.get(pending[0][0])) is True):
+            run.held_at = pending[0][0]
+            # the planner is empty: every line before the M0 has run (without Bf the
+            # 15-block doubt would otherwise stand)
+            why = self._hold_for_operator(run.items[run.held_at],
+                                          lambda: self._write(CYCLE_START),
+                                          self._number_before(run.held_at))
+            if why is not None:
+                raise _Stop(why, self._acked_line, kind="cancel")
+            run.last_rx_t = run.last_ack_t = time.monotonic()   # the wait was not a stall
+
+    def _on_alarm(self, msg: str) -> NoReturn:
+        """`ALARM:N`: GRBL has stopped and locked itself; so does the job."""
+        code = code_of(msg)
+        raise _Stop(f"GRBL ALARM:{code} ({alarm_text(code)})", self._acked_line, kind="alarm")
+
+    def _on_banner(self) -> NoReturn:
+        """The welcome banner unasked: the board restarted under the job."""
+        raise _Stop(f"{RESTARTED_MID_JOB} (welcome banner received: the board "
+                    "reset): what was buffered is lost, and its machine position now "
+                    "counts from where the tool stood", self._acked_line, reset=False,
+                    kind="reset")
 
     def _take_status(self, msg: str) -> Status | None:
         """A `<…>` report becomes the machine's status; its WCO (sent only now and then) is
