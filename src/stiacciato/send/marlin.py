@@ -23,7 +23,8 @@ from __future__ import annotations
 import re
 import time
 from collections import OrderedDict, deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import NoReturn
 
 from ..errors import StiacciatoError
 from .common import (Cancel, Eta, PauseFn, Progress, ProgressFn, SendResult, SendStopped,
@@ -83,6 +84,30 @@ class _Sent:
 def _is_m105(s: _Sent) -> bool:
     """Does this line ask for the temperatures (whose ok carries them)?"""
     return s.line.text.split(None, 1)[0].upper() in ("M105", "M0105") if s.line.text else False
+
+
+@dataclass(slots=True)
+class _Flow:
+    """The stream loop's state: the lines out and to (re)send, the resend dance's bookkeeping,
+    the pauses under way and the clocks, in one place the handlers share."""
+
+    items: list[Line]
+    deadline: float                           # when the head line's ok is overdue
+    next_temp: float                          # when the next temperature poll goes
+    queue_ix: int = 0                         # next item not yet numbered
+    inflight: deque[_Sent] = field(default_factory=deque)   # sent, awaiting ok, in order
+    to_send: deque[_Sent] = field(default_factory=deque)    # numbered, (re)sending
+    acked_motion: deque[int] = field(default_factory=lambda: deque(maxlen=PLANNER_BLOCKS + 1))
+    resend_at: float | None = None            # waiting for the ok that follows a Resend
+    stale: int = 0                            # duplicate resend requests still expected
+    last_req: int | None = None
+    same_req: int = 0
+    timeouts: int = 0
+    held_n: int = -1                          # line number of the pause already handled
+    ignored_n: int = -1                       # a pause the firmware called unknown
+    host_pause: tuple[Line, int] | None = None   # its pause line and our M400's number
+    lcd_paused: bool = False                  # the display asked to pause (//action:pause)
+    waited: tuple[int, int] = (-1, 0)         # `wait`s seen with that line at the head
 
 
 class _Stop(Exception):
@@ -221,254 +246,334 @@ class MarlinStreamer(Streamer):
         return time.monotonic() + t
 
     def _stream(self, items: list[Line]) -> None:
-        queue_ix = 0                              # next item not yet numbered
-        inflight: deque[_Sent] = deque()          # sent, awaiting ok, in order
-        to_send: deque[_Sent] = deque()           # numbered, (re)sending
-        acked_motion: deque[int] = deque(maxlen=PLANNER_BLOCKS + 1)
-        resend_at: float | None = None            # waiting for the ok that follows a Resend
-        stale = 0                                 # duplicate resend requests still expected
-        last_req: int | None = None
-        same_req = 0
-        timeouts = 0
-        held_n = -1                               # line number of the pause already handled
-        ignored_n = -1                            # a pause the firmware called unknown
-        host_pause: tuple[Line, int] | None = None   # its pause line and our M400's number
-        lcd_paused = False                        # the display asked to pause (//action:pause)
-        waited: tuple[int, int] = (-1, 0)         # `wait`s seen with that line at the head
-        deadline = time.monotonic() + self.timeout
-        next_temp = time.monotonic() + self.temp_poll if self.temp_poll else float("inf")
+        """Send `items` and read what the printer says until every line is acknowledged; any
+        stop raises `_Stop`. Each turn: what the window allows is sent, then one message read
+        and handed to the handler for its kind."""
+        start = time.monotonic()
+        flow = _Flow(items, deadline=start + self.timeout,
+                     next_temp=start + self.temp_poll if self.temp_poll else float("inf"))
         while True:
             if self.cancel.requested:
                 raise _Stop(self.cancel.reason, self._acked_line, kind="cancel")
-            now = time.monotonic()
-            if resend_at is not None and now >= resend_at:
-                resend_at = None                  # no ok came with the Resend: go on
-            # 1. send — never past a user-wait pause: what follows it would run on an M108,
-            # and the cancel sequence's M108 is one too (declining would run those lines)
-            while resend_at is None and len(inflight) < self.window and host_pause is None \
-                    and not lcd_paused \
-                    and not any(s.line.number in self.program.pauses for s in inflight):
-                if not to_send:
-                    if queue_ix >= len(items):
-                        break
-                    if self.temp_poll and time.monotonic() >= next_temp:
-                        next_temp = time.monotonic() + self.temp_poll
-                        ln = _PROBE                # temperatures for the display
-                    else:
-                        ln = items[queue_ix]
-                        queue_ix += 1
-                    to_send.append(self._number(ln))
-                s = to_send.popleft()
-                self._send(s)
-                inflight.append(s)
-                deadline = self._deadline_for(s)
-            if not inflight and not to_send and queue_ix >= len(items) and resend_at is None:
+            if flow.resend_at is not None and time.monotonic() >= flow.resend_at:
+                flow.resend_at = None             # no ok came with the Resend: go on
+            self._fill(flow)
+            if not flow.inflight and not flow.to_send and flow.queue_ix >= len(items) \
+                    and flow.resend_at is None:
                 return
-            # 2. read
             msg = self.link.get(0.05)
             now = time.monotonic()
             if msg is None:
-                if inflight and now > deadline:
-                    timeouts += 1
-                    if timeouts > self.max_timeouts:
-                        raise _Stop(f"the printer stopped answering (no ok for line "
-                                    f"{inflight[0].line.number or 'N' + str(inflight[0].n)})",
-                                    self._acked_line, kind="lost")
-                    if len(inflight) == 1 and inflight[0].line == _PROBE:
-                        # only a probe or poll is owed (a firmware that answers M105 without
-                        # the temperatures on its ok)
-                        self._drop_probe(inflight, f"no answer to N{inflight[0].n} M105 for "
-                                         f"{self.timeout:g} s")
-                        deadline = now + self.timeout
-                        continue
-                    # A line may have been lost on the wire: a numbered M105 makes the firmware
-                    # either answer (it was just slow) or ask for the line it missed.
-                    self._probe(inflight, f"no answer for {self.timeout:g} s")
-                    deadline = now + self.timeout
-                continue
-            low = msg.lower()
-            action = _ACTION.match(msg)
-            if action:
-                what = action.group(1).lower()
-                self.messages.append(msg)
-                if what == "cancel":
-                    raise _Stop("the printer cancelled the print from its display "
-                                "(//action:cancel)", self._acked_line, kind="printer")
-                if what == "disconnect":
-                    raise _Stop("the printer asked the host to disconnect "
-                                "(//action:disconnect)", self._acked_line)
-                if what == "poweroff":
-                    raise _Stop("the printer was killed (//action:poweroff, Marlin's "
-                                "ACTION_ON_KILL: it halted)", self._acked_line, kind="killed")
-                if what in ("pause", "paused") and not lcd_paused:
-                    lcd_paused = True
-                    self.warn(f"the printer {_PAUSED_BY[what]} ({msg.strip()}): nothing more "
-                              "is sent until it resumes")
-                    self.progress.message = f"paused: the printer {_PAUSED_BY[what]}"
-                    self._emit(force=True)
-                elif what in ("resume", "resumed") and lcd_paused:
-                    lcd_paused = False
-                    self.progress.message = None
-                continue
-            m = _RESEND.match(msg)
-            if m:
-                n = int(m.group(1))
-                if stale > 0 and n == last_req:
-                    stale -= 1                    # an echo of a request already answered
-                    resend_at = now + self.resend_grace   # its ok, if any, is swallowed too
-                    continue
-                if n not in self.history:
-                    if n >= self.next_n:
-                        self.warn(f"printer asked for line N{n} not yet sent (ignored)")
-                        continue
-                    raise _Stop(f"the printer asked to resend N{n}, older than the "
-                                f"{HISTORY}-line history", self._acked_line)
-                same_req = same_req + 1 if n == last_req else 1
-                last_req = n
-                if same_req > MAX_SAME_RESEND:
-                    ln = self.history[n].line
-                    raise _Stop(f"the printer asked {MAX_SAME_RESEND} times for the same line "
-                                f"(N{n}): the link is too noisy", ln.number or None)
-                self.resends += 1
-                # Everything from n on is discarded by the firmware: send it again, in order.
-                stale = sum(1 for s in inflight if s.n > n)
-                keep = deque(s for s in inflight if s.n < n)
-                inflight = keep
-                to_send = deque(self.history[k] for k in self.history if k >= n
-                                and k < self.next_n)
-                resend_at = now + self.resend_grace   # an ok may follow; swallow it first
-                deadline = now + self.timeout
-                continue
-            if low.startswith("ok"):
-                timeouts = 0
-                temps = parse_temperatures(msg)
-                if temps:
-                    self.temperatures.update(temps)
-                if resend_at is not None:
-                    # Marlin prints `Resend:` and `ok` back to back: this ok acknowledges the
-                    # rejected line, not a new one.
-                    resend_at = None
-                    continue
-                if not inflight:
-                    self.warn("an 'ok' with no line outstanding (ignored)")
-                    continue
-                covered = 1
-                if temps and not _is_m105(inflight[0]):
-                    # an ok with temperatures answers an M105 (Marlin prints them on its ok):
-                    # the lines before that M105 had their oks lost on the wire. They did
-                    # arrive: the firmware takes a numbered line only after the one before.
-                    # Credited, or the streamer would stay one ok behind for good, each silence
-                    # drawing another probe and no file line going out again.
-                    covered = next((i + 1 for i, s in enumerate(inflight) if _is_m105(s)), 1)
-                    if covered > 1:
-                        self.warn(f"{covered - 1} 'ok'(s) lost on the wire before "
-                                  f"N{inflight[covered - 1].n} M105; going on")
-                for _ in range(covered):
-                    s = inflight.popleft()
-                    same_req = 0 if (last_req is not None and s.n >= last_req) else same_req
-                    if s.line.number:
-                        self.acked += 1
-                        self._acked_line = s.line.number
-                        if s.line.is_motion:
-                            acked_motion.append(s.line.number)
-                        self._complete = max(self._complete, self._safe_complete(acked_motion, s))
-                        if s.n == held_n:
-                            self._complete = max(self._complete, s.line.number)  # the pause's ok
-                        if self.journal:
-                            self.journal.ack(s.line.number, self._complete)
-                    if s.n == ignored_n:
-                        # the printer has no M0 and went on: wait for its moves, then ask
-                        m400 = self._number(Line(0, "M400"))
-                        self._send(m400)
-                        inflight.append(m400)
-                        host_pause = (s.line, m400.n)
-                    elif host_pause is not None and s.n == host_pause[1]:
-                        pause_line = host_pause[0]
-                        why = self._hold_for_operator(pause_line, lambda: None,
-                                                      pause_line.number - 1)
-                        if why is not None:
-                            raise _Stop(why, pause_line.number - 1, kind="cancel")
-                        host_pause = None
-                        self._complete = max(self._complete, pause_line.number)
-                        now = time.monotonic()                  # the wait was not a stall
-                deadline = self._deadline_for(inflight[0]) if inflight else now + self.timeout
-                self._emit()
-                continue
-            if "paused for user" in low and inflight and inflight[0].n != held_n \
-                    and inflight[0].line.number in self.program.pauses:
-                # the M0/M1 at the head waits for the operator; M108 (sent even past the
-                # window: the emergency parser takes it on arrival) lets it go on
-                held_n = inflight[0].n
+                self._on_silence(flow, now)
+            else:
+                self._on_message(flow, msg, now)
 
-                def release() -> None:
-                    m108 = self._number(Line(0, "M108"))
-                    self._send(m108)
-                    inflight.append(m108)
+    # -- outgoing --------------------------------------------------------------------------
+    def _fill(self, flow: _Flow) -> None:
+        """Send what the window allows — never past a user-wait pause: what follows it would
+        run on an M108, and the cancel sequence's M108 is one too (declining would run those
+        lines); nor while a Resend's ok may come, or the printer or the sender pauses."""
+        while flow.resend_at is None and len(flow.inflight) < self.window \
+                and flow.host_pause is None and not flow.lcd_paused \
+                and not any(s.line.number in self.program.pauses for s in flow.inflight):
+            if not flow.to_send:
+                if flow.queue_ix >= len(flow.items):
+                    break
+                flow.to_send.append(self._number(self._next_line(flow)))
+            s = flow.to_send.popleft()
+            self._send(s)
+            flow.inflight.append(s)
+            flow.deadline = self._deadline_for(s)
 
-                # M0 synchronises the planner before it waits: all acknowledged has run
-                why = self._hold_for_operator(inflight[0].line, release, self._acked_line)
-                if why is not None:
-                    raise _Stop(why, self._acked_line, kind="cancel")
-                deadline = time.monotonic() + self.timeout        # the wait was not a stall
-                continue
-            if low == "wait":
-                # Marlin's NO_TIMEOUTS: its queue stands empty, nothing to do, so a line still
-                # in flight was lost on the wire or its ok was (OctoPrint's supportWait reads it
-                # so). But Marlin also says `wait` right behind the ok of any command that took
-                # longer than NO_TIMEOUTS (G28, M109, a dwell: no line came meanwhile), and
-                # that one crosses the next line on the wire. So the probe goes at the second
-                # `wait` with the same line at the head (Marlin repeats it every NO_TIMEOUTS):
-                # a Resend if the line was lost, its ok credited if the ok was. Never a second
-                # probe, nor the line again. With the probe alone left owed, two `wait`s are
-                # its answer gone to the line before it: a firmware that answers M105 with a
-                # bare `ok` (the temperatures on a line before it) gives no other sign, and
-                # the job sat out the silence's 10 s.
-                if inflight and resend_at is None:
-                    head = inflight[0].n
-                    waited = (head, waited[1] + 1 if waited[0] == head else 1)
-                    probe_only = len(inflight) == 1 and inflight[0].line is _PROBE
-                    if waited[1] >= 2 and probe_only:
-                        self._drop_probe(inflight, f"N{head} M105 unanswered and the printer's "
-                                         "queue empty: 'wait'")
-                        deadline = now + self.timeout
-                    elif waited[1] >= 2 and not any(s.line is _PROBE for s in inflight):
-                        self._probe(inflight, f"'wait' from the printer (its queue empty) with "
-                                    f"N{head} unanswered")
-                        deadline = now + self.timeout
-                continue
-            if "busy" in low:
-                deadline = max(deadline, now + self.timeout)   # alive, just working
-                continue
-            if low == "start":
-                raise _Stop("the printer reset in the middle of the job ('start' received); "
-                            "it is not printing any more", self._acked_line, kind="reset")
-            temps = parse_temperatures(msg)
-            if temps:
-                self.temperatures.update(temps)
-                if inflight and is_long(inflight[0].line.text):
-                    deadline = max(deadline, now + self.timeout)   # heating: alive
-                self._emit()
-                continue
-            if low.startswith("error"):
-                if any(word in low for word in _FATAL):
-                    raise _Stop(f"the printer stopped: {msg}", self._acked_line,
-                                kind="killed" if any(w in low for w in _KILLED) else "error")
-                if not any(word in low for word in _NOT_FATAL):
-                    raise _Stop(f"the printer reported an error ({msg}) after line "
-                                f"{self._acked_line}: the print stops here", self._acked_line,
-                                kind="error")
-                self.messages.append(msg)         # checksum / line-number errors: a Resend follows
-                continue
-            if low.startswith("!!"):
-                raise _Stop(f"the printer stopped: {msg}", self._acked_line, kind="error")
-            if _UNKNOWN.match(msg) and inflight and inflight[0].line.number in self.program.pauses:
-                ignored_n = inflight[0].n
-                self.warn(f"the printer answered line {inflight[0].line.number} "
-                          f"with '{msg}' (a Marlin without a display or "
-                          "EMERGENCY_PARSER has no M0/M1): the sender pauses there "
-                          "itself, once an M400 has let the moves before it run; "
-                          "resume from here, not from the printer")
-            self.messages.append(msg)
+    def _next_line(self, flow: _Flow) -> Line:
+        """The next file line, or a temperature poll in its place when one is due (for the
+        display)."""
+        if self.temp_poll and time.monotonic() >= flow.next_temp:
+            flow.next_temp = time.monotonic() + self.temp_poll
+            return _PROBE
+        ln = flow.items[flow.queue_ix]
+        flow.queue_ix += 1
+        return ln
+
+    # -- incoming: one handler for each kind of line ---------------------------------------
+    def _on_silence(self, flow: _Flow, now: float) -> None:
+        """Nothing read: an ok overdue is probed for (a line lost on the wire draws a Resend),
+        up to `max_timeouts` times, then the printer has stopped answering."""
+        inflight = flow.inflight
+        if not (inflight and now > flow.deadline):
+            return
+        flow.timeouts += 1
+        if flow.timeouts > self.max_timeouts:
+            raise _Stop(f"the printer stopped answering (no ok for line "
+                        f"{inflight[0].line.number or 'N' + str(inflight[0].n)})",
+                        self._acked_line, kind="lost")
+        if len(inflight) == 1 and inflight[0].line == _PROBE:
+            # only a probe or poll is owed (a firmware that answers M105 without
+            # the temperatures on its ok)
+            self._drop_probe(inflight, f"no answer to N{inflight[0].n} M105 for "
+                             f"{self.timeout:g} s")
+            flow.deadline = now + self.timeout
+            return
+        # A line may have been lost on the wire: a numbered M105 makes the firmware
+        # either answer (it was just slow) or ask for the line it missed.
+        self._probe(inflight, f"no answer for {self.timeout:g} s")
+        flow.deadline = now + self.timeout
+
+    def _on_message(self, flow: _Flow, msg: str, now: float) -> None:
+        """Hand a line from the printer to its kind's handler, in this order (a `busy: paused
+        for user` is the pause when it is ours, else a keep-alive)."""
+        low = msg.lower()
+        action = _ACTION.match(msg)
+        if action:
+            self._on_action(flow, msg, action.group(1).lower())
+            return
+        resend = _RESEND.match(msg)
+        if resend:
+            self._on_resend(flow, int(resend.group(1)), now)
+            return
+        if low.startswith("ok"):
+            self._on_ok(flow, msg, now)
+            return
+        if "paused for user" in low and flow.inflight and flow.inflight[0].n != flow.held_n \
+                and flow.inflight[0].line.number in self.program.pauses:
+            self._on_paused_for_user(flow)
+            return
+        if low == "wait":
+            self._on_wait(flow, now)
+            return
+        if "busy" in low:
+            self._on_busy(flow, now)
+            return
+        if low == "start":
+            self._on_start()
+        temps = parse_temperatures(msg)
+        if temps:
+            self._on_temperatures(flow, temps, now)
+            return
+        if low.startswith("error"):
+            self._on_error(msg, low)
+            return
+        if low.startswith("!!"):
+            self._on_halt(msg)
+        self._on_echo(flow, msg)
+
+    def _on_action(self, flow: _Flow, msg: str, what: str) -> None:
+        """`//action:…`: the printer's display asks the host to cancel, disconnect (both stop
+        the job), pause or resume (the stream held back meanwhile)."""
+        self.messages.append(msg)
+        if what == "cancel":
+            raise _Stop("the printer cancelled the print from its display "
+                        "(//action:cancel)", self._acked_line, kind="printer")
+        if what == "disconnect":
+            raise _Stop("the printer asked the host to disconnect "
+                        "(//action:disconnect)", self._acked_line)
+        if what == "poweroff":
+            raise _Stop("the printer was killed (//action:poweroff, Marlin's "
+                        "ACTION_ON_KILL: it halted)", self._acked_line, kind="killed")
+        if what in ("pause", "paused") and not flow.lcd_paused:
+            flow.lcd_paused = True
+            self.warn(f"the printer {_PAUSED_BY[what]} ({msg.strip()}): nothing more "
+                      "is sent until it resumes")
+            self.progress.message = f"paused: the printer {_PAUSED_BY[what]}"
+            self._emit(force=True)
+        elif what in ("resume", "resumed") and flow.lcd_paused:
+            flow.lcd_paused = False
+            self.progress.message = None
+
+    def _on_resend(self, flow: _Flow, n: int, now: float) -> None:
+        """`Resend: n`: the firmware discarded line n and all after it; they go again, in
+        order, from the history (an echo of a request already answered is let pass)."""
+        if flow.stale > 0 and n == flow.last_req:
+            flow.stale -= 1                        # an echo of a request already answered
+            flow.resend_at = now + self.resend_grace   # its ok, if any, is swallowed too
+            return
+        if n not in self.history:
+            if n >= self.next_n:
+                self.warn(f"printer asked for line N{n} not yet sent (ignored)")
+                return
+            raise _Stop(f"the printer asked to resend N{n}, older than the "
+                        f"{HISTORY}-line history", self._acked_line)
+        flow.same_req = flow.same_req + 1 if n == flow.last_req else 1
+        flow.last_req = n
+        if flow.same_req > MAX_SAME_RESEND:
+            ln = self.history[n].line
+            raise _Stop(f"the printer asked {MAX_SAME_RESEND} times for the same line "
+                        f"(N{n}): the link is too noisy", ln.number or None)
+        self.resends += 1
+        # Everything from n on is discarded by the firmware: send it again, in order.
+        flow.stale = sum(1 for s in flow.inflight if s.n > n)
+        flow.inflight = deque(s for s in flow.inflight if s.n < n)
+        flow.to_send = deque(self.history[k] for k in self.history if k >= n
+                             and k < self.next_n)
+        flow.resend_at = now + self.resend_grace   # an ok may follow; swallow it first
+        flow.deadline = now + self.timeout
+
+    def _on_ok(self, flow: _Flow, msg: str, now: float) -> None:
+        """`ok` (temperatures maybe on it): the oldest line out is acknowledged, unless the ok
+        is the one that follows a Resend."""
+        flow.timeouts = 0
+        temps = parse_temperatures(msg)
+        if temps:
+            self.temperatures.update(temps)
+        if flow.resend_at is not None:
+            # Marlin prints `Resend:` and `ok` back to back: this ok acknowledges the
+            # rejected line, not a new one.
+            flow.resend_at = None
+            return
+        if not flow.inflight:
+            self.warn("an 'ok' with no line outstanding (ignored)")
+            return
+        for _ in range(self._oks_covered(flow, temps)):
+            s = flow.inflight.popleft()
+            self._credit(flow, s)
+            if s.n == flow.ignored_n:
+                self._start_host_pause(flow, s)
+            elif flow.host_pause is not None and s.n == flow.host_pause[1]:
+                self._end_host_pause(flow)
+                now = time.monotonic()                  # the wait was not a stall
+        flow.deadline = (self._deadline_for(flow.inflight[0]) if flow.inflight
+                         else now + self.timeout)
+        self._emit()
+
+    def _oks_covered(self, flow: _Flow, temps: dict[str, tuple[float, float]]) -> int:
+        """How many lines out this ok answers: one, or up to the M105 its temperatures answer."""
+        covered = 1
+        if temps and not _is_m105(flow.inflight[0]):
+            # an ok with temperatures answers an M105 (Marlin prints them on its ok):
+            # the lines before that M105 had their oks lost on the wire. They did
+            # arrive: the firmware takes a numbered line only after the one before.
+            # Credited, or the streamer would stay one ok behind for good, each silence
+            # drawing another probe and no file line going out again.
+            covered = next((i + 1 for i, s in enumerate(flow.inflight) if _is_m105(s)), 1)
+            if covered > 1:
+                self.warn(f"{covered - 1} 'ok'(s) lost on the wire before "
+                          f"N{flow.inflight[covered - 1].n} M105; going on")
+        return covered
+
+    def _credit(self, flow: _Flow, s: _Sent) -> None:
+        """The line `s` acknowledged: counted, complete as far as the planner allows,
+        journalled."""
+        flow.same_req = 0 if (flow.last_req is not None and s.n >= flow.last_req) \
+            else flow.same_req
+        if s.line.number:
+            self.acked += 1
+            self._acked_line = s.line.number
+            if s.line.is_motion:
+                flow.acked_motion.append(s.line.number)
+            self._complete = max(self._complete, self._safe_complete(flow.acked_motion, s))
+            if s.n == flow.held_n:
+                self._complete = max(self._complete, s.line.number)  # the pause's ok
+            if self.journal:
+                self.journal.ack(s.line.number, self._complete)
+
+    def _start_host_pause(self, flow: _Flow, s: _Sent) -> None:
+        """The printer has no M0 and went on: wait for its moves (an M400), then ask."""
+        m400 = self._number(Line(0, "M400"))
+        self._send(m400)
+        flow.inflight.append(m400)
+        flow.host_pause = (s.line, m400.n)
+
+    def _end_host_pause(self, flow: _Flow) -> None:
+        """Our M400 is acknowledged, the moves before the pause have run: ask the operator."""
+        pause_line = flow.host_pause[0]
+        why = self._hold_for_operator(pause_line, lambda: None, pause_line.number - 1)
+        if why is not None:
+            raise _Stop(why, pause_line.number - 1, kind="cancel")
+        flow.host_pause = None
+        self._complete = max(self._complete, pause_line.number)
+
+    def _on_paused_for_user(self, flow: _Flow) -> None:
+        """`busy: paused for user` with our M0/M1 at the head: it waits for the operator; M108
+        (sent even past the window: the emergency parser takes it on arrival) lets it go on."""
+        inflight = flow.inflight
+        flow.held_n = inflight[0].n
+
+        def release() -> None:
+            m108 = self._number(Line(0, "M108"))
+            self._send(m108)
+            inflight.append(m108)
+
+        # M0 synchronises the planner before it waits: all acknowledged has run
+        why = self._hold_for_operator(inflight[0].line, release, self._acked_line)
+        if why is not None:
+            raise _Stop(why, self._acked_line, kind="cancel")
+        flow.deadline = time.monotonic() + self.timeout        # the wait was not a stall
+
+    def _on_wait(self, flow: _Flow, now: float) -> None:
+        """`wait`, Marlin's NO_TIMEOUTS: its queue stands empty, nothing to do, so a line still
+        in flight was lost on the wire or its ok was (OctoPrint's supportWait reads it so).
+
+        But Marlin also says `wait` right behind the ok of any command that took longer than
+        NO_TIMEOUTS (G28, M109, a dwell: no line came meanwhile), and that one crosses the next
+        line on the wire. So the probe goes at the second `wait` with the same line at the head
+        (Marlin repeats it every NO_TIMEOUTS): a Resend if the line was lost, its ok credited if
+        the ok was. Never a second probe, nor the line again. With the probe alone left owed,
+        two `wait`s are its answer gone to the line before it: a firmware that answers M105 with
+        a bare `ok` (the temperatures on a line before it) gives no other sign, and the job sat
+        out the silence's 10 s."""
+        inflight = flow.inflight
+        if inflight and flow.resend_at is None:
+            head = inflight[0].n
+            flow.waited = (head, flow.waited[1] + 1 if flow.waited[0] == head else 1)
+            probe_only = len(inflight) == 1 and inflight[0].line is _PROBE
+            if flow.waited[1] >= 2 and probe_only:
+                self._drop_probe(inflight, f"N{head} M105 unanswered and the printer's "
+                                 "queue empty: 'wait'")
+                flow.deadline = now + self.timeout
+            elif flow.waited[1] >= 2 and not any(s.line is _PROBE for s in inflight):
+                self._probe(inflight, f"'wait' from the printer (its queue empty) with "
+                            f"N{head} unanswered")
+                flow.deadline = now + self.timeout
+
+    def _on_busy(self, flow: _Flow, now: float) -> None:
+        """`busy:` (Marlin's host keep-alive): a long command is still at work, not lost."""
+        flow.deadline = max(flow.deadline, now + self.timeout)
+
+    def _on_start(self) -> NoReturn:
+        """`start` in mid-job: the board reset, the print is over."""
+        raise _Stop("the printer reset in the middle of the job ('start' received); "
+                    "it is not printing any more", self._acked_line, kind="reset")
+
+    def _on_temperatures(self, flow: _Flow, temps: dict[str, tuple[float, float]],
+                         now: float) -> None:
+        """A temperature report (auto-reported, or during M109/M190's heating): shown, and a
+        heating wait at the head is alive."""
+        self.temperatures.update(temps)
+        if flow.inflight and is_long(flow.inflight[0].line.text):
+            flow.deadline = max(flow.deadline, now + self.timeout)   # heating: alive
+        self._emit()
+
+    def _on_error(self, msg: str, low: str) -> None:
+        """`Error:…`: a fatal one stops the job (killed or not), and so does any not known
+        harmless (`_NOT_FATAL`); checksum and line-number complaints are kept, a Resend
+        follows them."""
+        if any(word in low for word in _FATAL):
+            raise _Stop(f"the printer stopped: {msg}", self._acked_line,
+                        kind="killed" if any(w in low for w in _KILLED) else "error")
+        if not any(word in low for word in _NOT_FATAL):
+            raise _Stop(f"the printer reported an error ({msg}) after line "
+                        f"{self._acked_line}: the print stops here", self._acked_line,
+                        kind="error")
+        self.messages.append(msg)         # checksum / line-number errors: a Resend follows
+
+    def _on_halt(self, msg: str) -> NoReturn:
+        """`!!…`: a firmware's fatal-error line (as OctoPrint reads it): the printer has
+        stopped."""
+        raise _Stop(f"the printer stopped: {msg}", self._acked_line, kind="error")
+
+    def _on_echo(self, flow: _Flow, msg: str) -> None:
+        """Anything else (echo:, the firmware's chatter) is kept for the log; an `Unknown
+        command` for the M0/M1 at the head means this Marlin has none: the sender pauses
+        there itself."""
+        if _UNKNOWN.match(msg) and flow.inflight \
+                and flow.inflight[0].line.number in self.program.pauses:
+            flow.ignored_n = flow.inflight[0].n
+            self.warn(f"the printer answered line {flow.inflight[0].line.number} "
+                      f"with '{msg}' (a Marlin without a display or "
+                      "EMERGENCY_PARSER has no M0/M1): the sender pauses there "
+                      "itself, once an M400 has let the moves before it run; "
+                      "resume from here, not from the printer")
+        self.messages.append(msg)
 
     def _drop_probe(self, inflight: deque[_Sent], why: str) -> None:
         """Only the probe (or a temperature poll) is owed, its `ok` credited to the line before
