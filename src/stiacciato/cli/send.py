@@ -17,13 +17,9 @@ import click
 from .. import profiles as _profiles
 from ..errors import StiacciatoError
 from ..send import Cancel, Pause, PauseFn, Progress, SendStopped, send_file
-from ..send.grbl_messages import CYCLE_START
+from ..send.grbl_messages import CYCLE_START, KEYS_HELP, OVERRIDE_KEYS, RAPIDS
 from ..send.session import pick_protocol
 
-# keys -> GRBL override bytes while a job runs: feed +10/-10/100 %, spindle +10/-10/100 %;
-# `r` steps the rapids 100 -> 50 -> 25 -> 100 %
-OVERRIDE_KEYS = {"+": 0x91, "-": 0x92, "=": 0x90, "]": 0x9A, "[": 0x9B, "\\": 0x99}
-RAPIDS = (0x95, 0x96, 0x97)
 # A key that is not a character (an arrow, PgUp, Home, Delete, F5, Alt+key) arrives as an escape
 # sequence: ESC [ ... final, ESC O x or ESC x. Its '[' is not the spindle key (an arrow pressed
 # out of habit from `jog` slowed the spindle 10 % a press, mid-cut). Matched whole, or to the
@@ -33,8 +29,6 @@ _UNFINISHED = re.compile(r"\x1b(?:\[[0-?]*[ -/]*|O)?$")
 # A sequence still cut after the read's wait (a slow ssh link) is finished by the next read if
 # that comes within this long: PgUp's trailing `~` read alone would resume a feed hold.
 ESCAPE_CARRY_S = 1.0
-KEYS_HELP = ("keys (GRBL): + - = feed +10/-10/100 %, ] [ \\ spindle +10/-10/100 %, "
-             "r rapids 100/50/25 %, ~ resume a feed hold")
 
 
 def _foreground(fd: int) -> bool:

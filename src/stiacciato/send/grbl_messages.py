@@ -1,5 +1,6 @@
 """What GRBL 1.1 says, and the realtime bytes that talk to it: the error and alarm tables, status
-reports, the welcome banner, and whether a work zero survived the board restarting.
+reports, the welcome banner, whether a work zero survived the board restarting, and the
+operator's keys for the override bytes.
 
 Its own module because two talk to GRBL: the streamer (grbl.py) and the jogger (jog.py), and the
 jogger needs GRBL's words, not the character-counting that sends a file.
@@ -72,6 +73,13 @@ CYCLE_START = b"~"
 # count): feed 100 % / +10 / -10 / +1 / -1, rapids 100 / 50 / 25 %, spindle 100 % / +10 / -10 /
 # +1 / -1. Feed and spindle run 10-200 %.
 OVERRIDES = frozenset(range(0x90, 0x98)) | frozenset(range(0x99, 0x9E))
+# The operator's keys for them while a job runs, as `send` reads them (jog.KEYS are the jogging
+# console's): feed +10/-10/100 %, spindle +10/-10/100 %; `r` steps the rapids
+# 100 -> 50 -> 25 -> 100 %, and `~` is the cycle start (the streamer sends it only in a hold).
+OVERRIDE_KEYS = {"+": 0x91, "-": 0x92, "=": 0x90, "]": 0x9A, "[": 0x9B, "\\": 0x99}
+RAPIDS = (0x95, 0x96, 0x97)
+KEYS_HELP = ("keys (GRBL): + - = feed +10/-10/100 %, ] [ \\ spindle +10/-10/100 %, "
+             "r rapids 100/50/25 %, ~ resume a feed hold")
 
 
 def error_text(code: int) -> str:
