@@ -58,6 +58,23 @@ def test_check_and_resume_flags(tmp_path):
     assert (f"resumed after line {c}, " if c else "(again from the start, ") in r.output
 
 
+def test_a_dry_run_resume_on_the_resetting_emulator_is_refused_and_its_hint_works(tmp_path):
+    # each sim:// connection restarts the emulated board, counting its position from 0 where
+    # the tool stood: refused, naming reset_on_open=0, which then resumes (the refusal, kept
+    # in a real machine's journal, had been kept in the dry run's too, and the hint failed)
+    nc = write(tmp_path, cnc_lines(600))
+    r = _run(str(nc), "--port", "sim://grbl?speed=100&vanish_after=300", "-q")
+    assert r.exit_code == 2 and "lost" in r.output
+    assert jr.read(tmp_path / "job.nc.sim.journal").complete > 0
+    r = _run(str(nc), "--port", "sim://grbl?speed=100", "-q", "--resume")
+    assert r.exit_code == 2
+    assert "GRBL restarted when the port opened" in r.output
+    assert "the emulator keeps power with ?reset_on_open=0" in r.output
+    r = _run(str(nc), "--port", "sim://grbl?speed=100&reset_on_open=0", "-q", "--resume")
+    assert r.exit_code == 0, r.output
+    assert "resumed after line" in r.output
+
+
 def test_a_printer_resume_warns_before_it_prints_not_at_the_end(tmp_path):
     # "watch the first minutes" was only printed with the summary, once the print was done,
     # and never when the resumed print stopped

@@ -8,8 +8,8 @@ from click.testing import CliRunner
 from stiacciato.cli import main
 from stiacciato.send import journal as jr
 
-from test_send_support import (Faults, cnc_lines, expected, grbl, marlin, printer_lines, run,
-                               write)
+from test_send_support import (Faults, cnc_lines, expected, grbl, grbl_again, marlin,
+                               printer_lines, run, write)
 
 
 def test_grbl_counts_file_commands_only_and_a_resume_counts_what_it_sends(tmp_path):
@@ -27,7 +27,7 @@ def test_grbl_counts_file_commands_only_and_a_resume_counts_what_it_sends(tmp_pa
     res, stop = run(emu, path, "grbl")
     assert stop is not None
     c = jr.read(path.with_name("job.nc.journal")).complete
-    emu = grbl(speed=400.0)
+    emu = grbl_again(emu, speed=400.0)
     res, stop = run(emu, path, "grbl", resume=True)
     assert stop is None, stop
     rest = len(expected(lines[c:], "grbl"))

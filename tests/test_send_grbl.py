@@ -14,8 +14,8 @@ from stiacciato.send import Cancel, send_file
 from stiacciato.send import journal as jr
 from stiacciato.send.grbl_messages import ERRORS
 
-from test_send_support import (HEADER_THEN_CUT, Faults, cnc_lines, expected, grbl, run,
-                               run_or_give_up, stopped_in_header, write)
+from test_send_support import (HEADER_THEN_CUT, Faults, cnc_lines, expected, grbl, grbl_again,
+                               run, run_or_give_up, stopped_in_header, write)
 
 
 def _truthful(emu, lines: list[str], complete: int) -> None:
@@ -186,7 +186,7 @@ def test_a_lost_line_stops_the_job_at_the_next_sync_and_the_journal_keeps_what_r
     assert f"it goes on after line {st.complete}" in str(stop)
     assert f"the lost one is one of lines {st.complete + 1}-" in str(stop)
 
-    emu2 = grbl(speed=400.0)
+    emu2 = grbl_again(emu, speed=400.0)
     res2, stop2 = run(emu2, path, "grbl", resume=True)
     assert stop2 is None, stop2
     assert res2.resumed_from == st.complete
@@ -298,7 +298,7 @@ def test_resume_after_dropped_link_runs_the_same_program(tmp_path):
     assert 0 < c < 700
     _truthful(emu1, lines, c)
 
-    emu2 = grbl(speed=100.0)
+    emu2 = grbl_again(emu1, speed=100.0)
     res2, stop2 = run(emu2, path, "grbl", resume=True)
     assert stop2 is None, stop2
     assert res2.resumed_from == c
@@ -319,9 +319,10 @@ def test_resume_with_a_profile_plunges_at_its_slowest_plunge_feed(tmp_path):
     feed of the profile's tools (grbl-router's V bit, 200), not the first tool's (300)."""
     lines = cnc_lines(600)
     path = write(tmp_path, lines)
-    _, stop = run(grbl(speed=100.0, faults=Faults(vanish_after=300)), path, "grbl")
+    first = grbl(speed=100.0, faults=Faults(vanish_after=300))
+    _, stop = run(first, path, "grbl")
     assert stop is not None
-    emu = grbl(speed=100.0)
+    emu = grbl_again(first, speed=100.0)
     res, stop2 = run(emu, path, "grbl", resume=True, profile="grbl-router")
     assert stop2 is None, stop2
     plunge = [c for c in emu.executed[:8] if c.startswith("G1Z")]
@@ -396,7 +397,7 @@ def test_an_error_stop_holds_before_the_reset_so_the_position_is_kept(tmp_path):
     assert emu.events.index("hold") < emu.events.index("reset")
     assert "resume with --resume (it goes on after line" in str(stop)
     assert "--rehomed" not in str(stop)
-    res, stop = run(grbl(speed=50.0), path, "grbl", resume=True)
+    res, stop = run(grbl_again(emu, speed=50.0), path, "grbl", resume=True)
     assert stop is None and res.completed
 
 
@@ -442,6 +443,63 @@ def _resume_needs_rehomed(path, match: str) -> None:
     assert bytes(again.received) == b""
     res, stop = run(grbl(speed=50.0), path, "grbl", resume=True, rehomed=True)
     assert stop is None and res.completed and res.resumed_from is not None
+
+
+def _vanished(tmp_path):
+    """A job whose port vanished mid-job (Z at -0.5 in the cut, the machine well away from its
+    zero; no work offset, the zero taken at power-up): its path and the board it ran on."""
+    path = write(tmp_path, cnc_lines(600))
+    emu = grbl(speed=100.0, faults=Faults(vanish_after=300))
+    _, stop = run(emu, path, "grbl")
+    assert stop is not None and "lost" in str(stop) and "--rehomed" not in str(stop)
+    st = jr.read(path.with_name("job.nc.journal"))
+    assert st.complete > 0 and st.mpos is not None and max(map(abs, st.mpos)) > 1.0
+    assert st.records[-1]["kind"] == "lost" and st.records[-1]["mpos"] == list(st.mpos)
+    return path, emu
+
+
+def test_a_resume_on_a_board_that_restarted_as_the_port_opened_needs_rehomed(tmp_path):
+    """The port vanished; the new connection resets the board (DTR, most Arduinos): GRBL counts
+    its machine position from 0 where the tool stands, at the stop, not at the origin, so even
+    a zero with no work offset has moved by that much. The resume went on and cut offset."""
+    path, _ = _vanished(tmp_path)
+    again = grbl(speed=100.0)                       # resets as the port opens
+    with pytest.raises(StiacciatoError, match=r"GRBL restarted when the port opened, so its "
+                       r"machine position now counts from where the tool stands \(where the "
+                       r"job stopped, not the origin\), and a resume would cut in the wrong "
+                       r"place.*--home.*--rehomed"):
+        run(again, path, "grbl", resume=True)
+    assert again.events.count("boot") == 1
+    assert bytes(again.received).replace(b"?", b"") == b"$I\n"     # the handshake only
+    assert again.executed == []
+    # journalled: a second try on a board that no longer resets is refused before it opens
+    kept = grbl_again(again, speed=100.0)
+    with pytest.raises(StiacciatoError, match=r"GRBL restarted when the port opened.*--rehomed"):
+        run(kept, path, "grbl", resume=True)
+    assert bytes(kept.received) == b""
+    res, stop = run(grbl(speed=100.0), path, "grbl", resume=True, rehomed=True)
+    assert stop is None and res.completed
+
+
+def test_a_resume_on_a_board_reset_while_nobody_listened_needs_rehomed(tmp_path):
+    """The port vanished and the board was power-cycled (or its reset pressed) meanwhile; the
+    new connection does not reset it (-hupcl), so no banner comes unasked and the handshake's
+    soft reset answers. Only the machine position tells: exactly 0 where the journal last had
+    it away from 0. The resume went on from a zero that had moved to where the tool stood."""
+    path, first = _vanished(tmp_path)
+    st = jr.read(path.with_name("job.nc.journal"))
+    cold = grbl(speed=100.0, reset_on_open=False)   # a new board: MPos 0 where the tool stands
+    at = " ".join(f"{a}{v:g}" for a, v in zip("XYZ", st.mpos))
+    with pytest.raises(StiacciatoError, match=rf"GRBL reports machine position 0,0,0 where the "
+                       rf"journal last had it at {at}: the board restarted since the stop "
+                       r"\(power-cycled or reset, its banner unseen\).*--home.*--rehomed"):
+        run(cold, path, "grbl", resume=True)
+    assert cold.executed == []
+    # journalled: from here only the operator's word resumes it, even on a board that kept power
+    with pytest.raises(StiacciatoError, match=r"GRBL reports machine position 0,0,0.*--rehomed"):
+        run(grbl_again(first, speed=100.0), path, "grbl", resume=True)
+    res, stop = run(grbl_again(first, speed=100.0), path, "grbl", resume=True, rehomed=True)
+    assert stop is None and res.completed
 
 
 def test_a_nul_byte_before_an_ok_is_line_noise_not_a_lost_ok(tmp_path):

@@ -13,8 +13,8 @@ from stiacciato.send import Cancel, Pause, send_file
 from stiacciato.send import journal as jr
 from stiacciato.send.gcode import load, marlin_frame
 
-from test_send_support import (TOOL_CHANGE_MSG, expected, grbl, marlin, printer_lines, run,
-                               run_or_give_up, tool_change_lines, write)
+from test_send_support import (TOOL_CHANGE_MSG, expected, grbl, grbl_again, marlin,
+                               printer_lines, run, run_or_give_up, tool_change_lines, write)
 
 
 def _m0_line(lines: list[str]) -> int:
@@ -104,7 +104,7 @@ def test_grbl_stop_at_a_pause_is_safe_and_resume_pauses_again(tmp_path, how):
         expected(lines[: st.complete], "grbl")
 
     # --resume goes through the same pause again, and asks again
-    emu2 = grbl(speed=400.0)
+    emu2 = grbl_again(emu, speed=400.0)
     op2 = _Operator(emu2, wait_s=0.05)
     res2, stop2 = run(emu2, path, "grbl", resume=True, on_pause=op2)
     assert stop2 is None, stop2

@@ -75,6 +75,18 @@ def grbl(**kw: Any) -> GrblEmulator:
     return emu
 
 
+def grbl_again(prev: GrblEmulator, **kw: Any) -> GrblEmulator:
+    """The board `prev` met again over a new connection, as a resume needs it: power kept and
+    no reset on open (`stty -hupcl`), so its machine position and offsets are where the last
+    connection left them (a new emulator counts from 0, as a board that restarted does)."""
+    emu = grbl(reset_on_open=False, **kw)
+    with emu._lock:
+        emu.pos = list(prev.pos)
+        emu._block_from = list(prev.pos)
+        emu.offsets = {w: list(o) for w, o in prev.offsets.items()}
+    return emu
+
+
 def jog_machine(**kw: Any) -> Iterator[tuple[GrblEmulator, Link, Jogger]]:
     """A GRBL emulator, a traced link to it and a connected Jogger (a fixture's body)."""
     emu = grbl(**kw)

@@ -32,8 +32,8 @@ from .common import (Cancel, Controls, Eta, PauseFn, Progress, ProgressFn, SendR
                      Streamer, Throttle, journal_failure, journal_stop)
 from .gcode import GcodeFile, Line, ModalState, words
 from .grbl_messages import (CYCLE_START, KEEP_ZERO, OVERRIDES, RESET, Status, alarm_text,
-                            await_banner, code_of, error_text, is_banner, moved_zero,
-                            parse_status)
+                            await_banner, code_of, error_text, is_banner, machine_position,
+                            moved_zero, parse_status)
 from .journal import Journal
 from .link import Link, LinkLost
 
@@ -620,7 +620,14 @@ class GrblStreamer(Streamer):
                 self._wco = st.wco
             if st.overrides is not None:
                 self.overrides = st.overrides
+            if self.journal is not None:     # where a resume must find the machine again
+                self.journal.mpos = self.machine_pos or self.journal.mpos
         return st
+
+    @property
+    def machine_pos(self) -> tuple[float, ...] | None:
+        """The machine position in the last report (None before one)."""
+        return machine_position(self.status, self._wco)
 
     def _at_pause(self, st: Status, where: tuple[float | None, ...] | None) -> bool | None:
         """Is this hold the M0 pause itself (the planner provably empty)? True, False (provably

@@ -175,6 +175,45 @@ def moved_zero(restarted: bool, state: str | None, wco: tuple[float, ...] | None
             "points elsewhere")
 
 
+def machine_position(st: Status | None, wco: tuple[float, ...] | None) -> tuple[float, ...] | None:
+    """The machine position a report gives: MPos, or WPos plus the work offset last reported
+    (GRBL sends WCO: in its first report after a reset; none seen means 0)."""
+    if st is None:
+        return None
+    if st.mpos is not None:
+        return st.mpos
+    if st.wpos is None:
+        return None
+    off = wco or (0.0,) * len(st.wpos)
+    return tuple(w + o for w, o in zip(st.wpos, off))
+
+
+STOP_FAR_MM = 0.5     # a stop this far from machine zero cannot have ended at it by chance
+
+
+def reset_since_stop(restarted: bool, now: tuple[float, ...] | None,
+                     at_stop: tuple[float, ...] | None) -> str | None:
+    """Why a board met again for a resume has lost the position the job stopped at, or None.
+
+    GRBL keeps its machine position over a soft reset, not over a restart: then it counts from
+    0 where the tool stands, which is where the job stopped, not the origin, so even a zero
+    with no work offset (set at power-up) has moved. A restart as the port opened says so with
+    its banner; one while nobody listened (the board power-cycled or its reset button pressed
+    after the port vanished, then opened without a reset) shows only as a machine position of
+    exactly 0 where the journal last had the tool elsewhere (homing disabled: with it, GRBL
+    wakes in alarm and must be homed or unlocked first)."""
+    if restarted:
+        return ("GRBL restarted when the port opened, so its machine position now counts from "
+                "where the tool stands (where the job stopped, not the origin)")
+    if now is None or at_stop is None or any(abs(v) > 1e-6 for v in now) \
+            or max((abs(v) for v in at_stop), default=0.0) <= STOP_FAR_MM:
+        return None
+    at = " ".join(f"{a}{v:g}" for a, v in zip("XYZ", at_stop))
+    return (f"GRBL reports machine position 0,0,0 where the journal last had it at {at}: the "
+            "board restarted since the stop (power-cycled or reset, its banner unseen) and "
+            "counts its position from where the tool stood (or it was homed to 0 since)")
+
+
 # how not to lose the zero between connections, for moved_zero's refusals and warnings
 KEEP_ZERO = ("keep the board from resetting on open (`stty -F PORT -hupcl` once it is up; "
              "dtr = false in the profile, or --no-dtr, where the driver allows it), or home it "

@@ -7,6 +7,8 @@ than skipping material. A torn last line (killed mid-write) is ignored on readin
 
 Records: `start` (file, sha256, protocol, lines, resume_from), `ack` (first..last file lines
 acknowledged since the previous record, and the last line known *complete*), and `stop`/`done`.
+GRBL's records also carry `mpos`, the machine position last reported: a board reset since the
+stop (its banner unseen) reports 0 there instead, and a resume from it would cut offset.
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ class Journal:
         self.acked = 0
         self.complete = 0
         self.failed: str | None = None    # why the journal could not be written, once it could not
+        self.mpos: tuple[float, ...] | None = None   # the machine position last reported (GRBL)
 
     def _write(self, rec: dict[str, Any], sync: bool = True) -> None:
         if self.failed is not None:       # said once, by the stop it caused; nothing more lands
@@ -107,12 +110,16 @@ class Journal:
         if self._first_ack is not None:
             rec["first"] = self._first_ack
             rec["last"] = self._last_ack
+        if self.mpos is not None:
+            rec["mpos"] = list(self.mpos)
         self._write(rec)
         self._first_ack = self._last_ack = None
         self._dirty = False
 
     def event(self, kind: str, **info: Any) -> None:
         self.flush()
+        if self.mpos is not None:
+            info.setdefault("mpos", list(self.mpos))
         self._write({"kind": kind, "acked": self.acked, "complete": self.complete, **info})
 
     def close(self) -> None:
@@ -141,6 +148,8 @@ class JournalState:
     runs: int = 0
     position_lost: bool = False  # the machine restarted or was killed: no resume is safe
     lost_why: str = ""           # what the position_lost record says happened
+    mpos: tuple[float, ...] | None = None  # the machine position last recorded (GRBL)
+    doubt: str | None = None     # why a resume needs --rehomed, found as one was tried (GRBL)
     records: list[dict[str, Any]] = field(default_factory=list, repr=False)
 
 
@@ -159,6 +168,9 @@ def read(path: str | Path) -> JournalState:
             continue
         st.records.append(rec)
         kind = rec.get("kind")
+        mpos = rec.get("mpos")
+        if isinstance(mpos, list) and all(isinstance(v, (int, float)) for v in mpos):
+            st.mpos = tuple(float(v) for v in mpos)
         if kind == "start":
             st.runs += 1
             st.file = rec.get("file", st.file)
@@ -166,7 +178,7 @@ def read(path: str | Path) -> JournalState:
             st.protocol = rec.get("protocol", st.protocol)
             st.lines = rec.get("lines", st.lines)
             st.finished = False
-            st.stop_reason = st.stop_line = None
+            st.stop_reason = st.stop_line = st.doubt = None
             base = int(rec.get("resume_from") or 0)
             if not base:
                 st.position_lost = False        # sent again from the start: a new job
@@ -178,6 +190,8 @@ def read(path: str | Path) -> JournalState:
         elif kind == "position_lost":
             st.position_lost = True
             st.lost_why = str(rec.get("reason") or "")
+        elif kind == "position_doubt":
+            st.doubt = str(rec.get("reason") or "the machine's position is in doubt")
         elif kind in ("stop", "done", "cancel", "lost"):
             st.acked = int(rec.get("acked", st.acked))
             st.complete = int(rec.get("complete", st.complete))  # the final word, may be lower

@@ -20,6 +20,7 @@ from ..errors import StiacciatoError
 from . import gcode, journal as _journal, resume as _resume
 from .common import Cancel, Controls, PauseFn, ProgressFn, SendResult, SendStopped
 from .grbl import GrblStreamer, position_doubt
+from .grbl_messages import reset_since_stop
 from .link import Link, open_link, parse_sim, serial_defaults
 from .marlin import MarlinStreamer
 
@@ -142,13 +143,9 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
             spinup = cnc.spinup_s if cnc else _profiles.DEFAULT_SPINUP_S
             pre = _resume.cnc_preamble(program, floor, safe_z_mm, plunge, spinup) \
                 if floor > 0 else []
-            why = position_doubt(state.stop_reason)
+            why = position_doubt(state.stop_reason) or state.doubt
             if why and not rehomed:
-                raise StiacciatoError(
-                    f"{why}, and a resume would cut in the wrong place: home it "
-                    "(`stiacciato jog --port PORT --home`; the work zero is kept relative to "
-                    "home) or, without switches, zero the tool again at a known point, then "
-                    "resume with --rehomed", file=jpath)
+                raise _rehome(why, jpath)
         items = pre + program.lines[program.index_after(floor):]
     due = sorted(n for n in program.pauses if n > floor)
     if due and on_pause is None:
@@ -191,6 +188,20 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
                 "port without the reset (--no-dtr, or `stty -F PORT -hupcl` while the board is "
                 "up" + ("; the emulator keeps it with ?reset_on_open=0" if port.startswith("sim://")
                         else "") + ")", file=program.path)
+        if resume and floor > 0 and protocol == "grbl" and not rehomed:
+            # a dry run's emulator is a new board at 0 each time: only its restart is told
+            now = None if port.startswith("sim://") else streamer.machine_pos
+            why = reset_since_stop(streamer.restarted, now, state.mpos)
+            if why:
+                # for good: a second try may open it without a reset (a dry run's next
+                # emulator is another board: its hint, reset_on_open=0, must work)
+                if jpath is not None and not port.startswith("sim://"):
+                    doubt = _journal.Journal(jpath)
+                    doubt.event("position_doubt", reason=why)
+                    doubt.close()
+                raise _rehome(why + ("; the emulator keeps power with ?reset_on_open=0"
+                                     if port.startswith("sim://") and streamer.restarted
+                                     else ""), jpath)
         checked = False
         if check and protocol == "grbl":
             streamer.check()
@@ -216,6 +227,15 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
             link.close()
         if restore is not None:
             restore()
+
+
+def _rehome(why: str, jpath: Path | None) -> StiacciatoError:
+    """The refusal of a GRBL resume whose machine position is in doubt, `why`."""
+    return StiacciatoError(
+        f"{why}, and a resume would cut in the wrong place: home it "
+        "(`stiacciato jog --port PORT --home`; the work zero is kept relative to "
+        "home) or, without switches, zero the tool again at a known point, then "
+        "resume with --rehomed", file=jpath)
 
 
 def pick_protocol(protocol: str | None, prof: _profiles.Profile | None, port: str) -> str | None:
