@@ -227,20 +227,16 @@ def test_the_resume_key_is_the_cycle_start_and_arrows_are_not():
     assert OverrideKeys().translate("\x1b[5~\x1b[6~\x1b[3~") == b""
 
 
-@pytest.mark.parametrize("held, report_buffer", [("Hold:0", True), ("Hold:0", False),
-                                                  ("Door:0", True)])
-def test_a_feed_hold_is_resumed_from_the_terminal_s_key(tmp_path, held, report_buffer):
+@pytest.mark.parametrize("report_buffer", [True, False])
+def test_a_feed_hold_is_resumed_from_the_terminal_s_key(tmp_path, report_buffer):
     """The machine's feed hold in mid-job (no M0 anywhere): only its own cycle-start button
     resumed it, the `~` key was filtered out with the other non-override bytes. The key now
     reaches GRBL once, the job completes, and nothing else changes on the wire. Without Bf
-    (no pause to tell it from) and at a closed safety door (`Door:0`, which `~` resumes in
-    GRBL 1.1 as a hold) alike."""
+    (no pause to tell it from) alike; at the emulator's safety door, test_send_door."""
+    held = "Hold:0"
     lines = _moves("G1", 60)
     path = write(tmp_path, lines)
     emu = grbl(speed=20.0, report_buffer=report_buffer)
-    if held == "Door:0":            # the emulator has no door: its hold reported as a closed one
-        status = emu._status
-        emu._status = lambda: status().replace("<Hold:0|", "<Door:0|")
     shown: list[str] = []
     master, slave = os.openpty()
     events: dict[str, int] = {}

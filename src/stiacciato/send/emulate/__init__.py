@@ -51,6 +51,9 @@ OPTIONS: dict[str, tuple[tuple[str, ...], str]] = {
     "no_ok_after_resend": (("marlin",), "flag"),
     "resume_continue": (("marlin",), "flag"),   # 0: a Marlin without M0/M1 (no display, no
                                                 # EMERGENCY_PARSER)
+    "door_after": (("grbl",), "count"),    # the safety door opens (Door:2, then 1)
+    "door_close_s": (("grbl",), "seconds"),   # ... and closes that much later (Door:0)
+    "park_s": (("grbl",), "seconds"),      # how long parking (and restoring from it) moves
     "probe_z": (("grbl",), "mm"),          # machine Z of a touch plate's top (G38.2 meets it)
     # 0: a board that keeps power and position when the port opens (stty -hupcl), without
     # which a printer's --resume can never be rehearsed: every connection restarts the board

@@ -59,6 +59,11 @@ class Faults:
     # some USB adapters send them (OctoPrint #1770, Prusa-Firmware #2686)
     nul_before_ok: int | None = None
     drop_ok: int | None = None            # the n-th `ok` sent is lost on the wire (the line ran)
+    # GRBL: the safety door opens as that many lines are acknowledged (Door:2 while it parks,
+    # Door:1 parked and ajar), and closes door_close_s later (Door:0: `~` resumes); without
+    # door_close_s it stays open until the test closes it (`close_door`)
+    door_after: int | None = None
+    door_close_s: float | None = None
 
 
 class Emulator:

@@ -80,7 +80,8 @@ class GrblEmulator(Emulator):
                  rapid_mm_min: float = 3000.0, parse_time_s: float = 0.0, baud: int | None = None,
                  latency_s: float = 0.0, faults: Faults | None = None,
                  reset_on_open: bool = True, report_buffer: bool = True,
-                 probe_z: float | None = None, z_accel_mm_s2: float = 10.0) -> None:
+                 probe_z: float | None = None, z_accel_mm_s2: float = 10.0,
+                 park_s: float = 0.3) -> None:
         super().__init__(baud=baud, latency_s=latency_s, faults=faults, reset_on_open=reset_on_open)
         self.rx_size = rx_buffer
         self.planner_size = planner_blocks
@@ -109,6 +110,10 @@ class GrblEmulator(Emulator):
         self.jogs: list[str] = []         # $J= lines accepted, as parsed
         self.motion_s = 0.0               # time the executed blocks took, overrides applied
         self._booted = False
+        # the safety door (GRBL 1.1 with parking): its switch is an input, kept over resets
+        self.park_s = park_s              # the parking retract's time, and the restore's
+        self.door_open = False
+        self._door_close_at: float | None = None
         self._reset_state(initial=True)
 
     # -- state -----------------------------------------------------------------------------
@@ -149,6 +154,11 @@ class GrblEmulator(Emulator):
         self._reports = 0                # and the report counters: WCO and Ov come in the first
         self._wco_sent: tuple[float, ...] | None = None
         self._ov_sent: tuple[int, ...] | None = None
+        # "parking" (Door:2), "parked" (Door:1 ajar, Door:0 closed) or "restoring" (Door:3)
+        self.door_phase: str | None = None
+        self._door_until = 0.0
+        if self.door_open:               # GRBL's startup check: a door ajar is a door state
+            self.state, self.door_phase = "Door", "parked"
 
     def power_on(self) -> None:
         """The board restarts (DTR on open): the MCU counts its position from 0 where the tool
@@ -163,6 +173,59 @@ class GrblEmulator(Emulator):
         if self.settings.get(22):
             self.state = "Alarm"
             self.emit("[MSG:'$H'|'$X' to unlock]")
+
+    def open_door(self) -> None:
+        """The safety door's switch opens: a cycle or feed hold decelerates and parks (Door:2,
+        motion: a reset then throws ALARM:3), then waits parked, Door:1 while the door is ajar;
+        from Idle it is Door:1 at once. Feed holds are ignored in the door state."""
+        self.door_open = True
+        self.events.append("door-open")
+        if self.faults.door_close_s is not None:
+            self._door_close_at = time.monotonic() + self.faults.door_close_s
+        if self.state in ("Alarm", "Door") or self.critical or self.flow == "hold":
+            return
+        if self.state == "Jog":
+            self._stop_jog()
+        now = time.monotonic()
+        moving = self.current_end is not None or self.hold_remaining is not None \
+            or bool(self.planner)
+        if self.current_end is not None:
+            self.hold_remaining = max(0.0, self.current_end - now)
+            self.current_end = None
+        self.state = "Door"
+        self.door_phase = "parking" if moving else "parked"
+        self._door_until = now + self.park_s
+
+    def close_door(self) -> None:
+        """The switch closes: a parked machine reports Door:0 and `~` resumes it."""
+        self.door_open = False
+        self._door_close_at = None
+        self.events.append("door-close")
+
+    def _door(self, now: float, wake: list[float]) -> None:
+        """Parking and restoring run their time; restored, the cycle goes on where it held."""
+        if self._door_close_at is not None:
+            if now >= self._door_close_at:
+                self.close_door()
+            else:
+                wake.append(self._door_close_at)
+        if self.state != "Door" or self.door_phase not in ("parking", "restoring"):
+            return
+        if now < self._door_until:
+            wake.append(self._door_until)
+            return
+        if self.door_phase == "parking":
+            self.door_phase = "parked"
+            return
+        self.door_phase = None
+        self.events.append("door-resumed")
+        if self.planner or self.hold_remaining is not None:
+            self.state = "Run"
+            if self.hold_remaining is not None:
+                self.current_end = now + self.hold_remaining
+                self.hold_remaining = None
+        else:
+            self.state = "Idle"
 
     def emit(self, text: str) -> None:
         if self.faults.alarm_lost and text.startswith("ALARM:"):
@@ -213,6 +276,11 @@ class GrblEmulator(Emulator):
             if self.flow == "hold":      # the program pause ends: the M0 is acknowledged
                 self.flow = "resumed"
                 self.state = "Idle"
+            elif self.state == "Door":
+                # protocol.c: a cycle start resumes only a parked machine whose door is closed
+                if self.door_phase == "parked" and not self.door_open:
+                    self.door_phase = "restoring"
+                    self._door_until = time.monotonic() + self.park_s
             elif self.state == "Hold" and self.probing is not None:
                 self.probing = (time.monotonic() + (self.hold_remaining or 0.0),
                                 *self.probing[1:])
@@ -277,7 +345,8 @@ class GrblEmulator(Emulator):
     def _soft_reset(self) -> None:
         # Reset while blocks execute loses position (ALARM:3); after a completed hold it doesn't.
         # A jog is motion too (motion_control.c mc_reset: STATE_CYCLE | STATE_HOMING | STATE_JOG).
-        moving = self.state in ("Run", "Jog")
+        moving = self.state in ("Run", "Jog") or (
+            self.state == "Door" and self.door_phase in ("parking", "restoring"))
         if self.state == "Jog":          # the steppers stop where the jog has got to
             self._stop_jog()
         alarm = self.state == "Alarm"
@@ -301,6 +370,7 @@ class GrblEmulator(Emulator):
             self.status_unanswered += self.pending_status
             self.pending_status = 0
             return None
+        self._door(now, wake)
         self._execute(now, wake)
         while self.pending_status:
             self.pending_status -= 1
@@ -378,6 +448,8 @@ class GrblEmulator(Emulator):
                 self.emit("[MSG:Reset to continue]")
                 self.critical = True
                 self.events.append("critical")
+        if f.door_after is not None and self.acks == f.door_after:
+            self.open_door()
         if f.reset_after is not None and self.acks == f.reset_after:
             f.reset_after = None
             self.power_on()        # a brown-out, the spindle's noise, a watchdog: a restart
@@ -802,6 +874,9 @@ class GrblEmulator(Emulator):
         state = self.state
         if state == "Hold":
             state = "Hold:0"
+        elif state == "Door":
+            state = "Door:" + {"parking": "2", "restoring": "3"}.get(
+                self.door_phase or "", "1" if self.door_open else "0")
         x, y, z = self.pos
         parts = [state, f"MPos:{x:.3f},{y:.3f},{z:.3f}"]
         self._reports += 1

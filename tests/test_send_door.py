@@ -1,0 +1,92 @@
+"""GRBL's safety door against the emulator's (Door:0-3, parking), over the real pty path."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from test_send_support import Faults, cnc_lines, expected, grbl, run_or_give_up, write
+
+
+def _reached(emu, pred, within_s: float = 30.0) -> bool:
+    """Whether `pred(emu)` came to hold (checked under the device's lock) within `within_s`."""
+    end = time.monotonic() + within_s
+    while time.monotonic() < end:
+        with emu._lock:
+            if pred(emu):
+                return True
+        time.sleep(0.002)
+    return False
+
+
+def test_the_emulator_s_door_parks_waits_and_resumes_only_closed():
+    """GRBL 1.1: opening the door in a cycle parks (Door:2), then waits parked (Door:1 ajar);
+    `~` is ignored until it closes (Door:0), then restores (Door:3) and runs on; a feed hold
+    is ignored in the door state. Status bytes straight to the emulator."""
+    emu = grbl(speed=20.0, park_s=0.05)
+    try:
+        with emu._lock:
+            for b in b"G1X50F600\n":
+                emu.on_byte(b)
+        _wait(emu, lambda e: e.state == "Run")
+        with emu._lock:
+            emu.open_door()
+            assert emu._status().startswith("<Door:2|")
+        _wait(emu, lambda e: e.door_phase == "parked")
+        with emu._lock:
+            assert emu._status().startswith("<Door:1|")
+            emu.on_byte(0x7E)                                  # ~ at an open door: nothing
+            emu.on_byte(0x21)                                  # ! in the door state: nothing
+            assert emu._status().startswith("<Door:1|")
+            emu.close_door()
+            assert emu._status().startswith("<Door:0|")
+            emu.on_byte(0x7E)
+            assert emu._status().startswith("<Door:3|")
+        _wait(emu, lambda e: e.state == "Run")
+        assert "door-resumed" in emu.events
+    finally:
+        emu.stop()
+
+
+def _wait(emu, pred) -> None:
+    assert _reached(emu, pred, 10.0), "the emulator never got there"
+
+
+def test_the_resume_key_at_a_closed_door_runs_through_the_door_states(tmp_path):
+    """The `~` key at a real door: refused by GRBL while it is ajar (Door:1), it resumes the
+    job once the door is closed (Door:0), through the restore (Door:3); every line runs once."""
+    lines = cnc_lines(200)
+    path = write(tmp_path, lines)
+    emu = grbl(speed=20.0, park_s=0.05, faults=Faults(door_after=60))
+    shown: list[str] = []
+    presses: list[bytes] = []
+
+    def keys() -> bytes:
+        if presses:
+            return presses.pop()
+        return b""
+
+    def operator() -> None:
+        end = time.monotonic() + 30
+        while time.monotonic() < end and "Door:1" not in shown:
+            time.sleep(0.002)
+        presses.append(b"~")                                  # ajar: GRBL ignores it
+        while time.monotonic() < end and "resume" not in emu.events:
+            time.sleep(0.002)                                 # the key reached GRBL
+        with emu._lock:
+            assert emu.state == "Door" and emu.door_phase == "parked"
+            emu.close_door()
+        while time.monotonic() < end and "Door:0" not in shown:
+            time.sleep(0.002)
+        presses.append(b"~")
+
+    threading.Thread(target=operator, daemon=True).start()
+    res, stop = run_or_give_up(emu, path, "grbl", 40.0, controls=keys, journal=False,
+                               on_progress=lambda p: shown.append(p.state))
+    assert stop is None, stop
+    assert res.completed and emu.executed == expected(lines, "grbl")
+    assert emu.events.count("resume") == 2 and emu.events.count("door-resumed") == 1
+    assert emu.events.index("door-close") < emu.events.index("door-resumed")
+    wire = bytes(emu.received).replace(b"?", b"")
+    assert wire.replace(b"~", b"") == b"$I\n" + b"".join(x.encode() + b"\n"
+                                                        for x in expected(lines, "grbl"))
