@@ -5,7 +5,10 @@ from __future__ import annotations
 import threading
 import time
 
-from test_send_support import Faults, cnc_lines, expected, grbl, run_or_give_up, write
+from stiacciato.send import Cancel
+from stiacciato.send import journal as jr
+
+from test_send_support import Faults, cnc_lines, expected, grbl, run, run_or_give_up, write
 
 
 def _reached(emu, pred, within_s: float = 30.0) -> bool:
@@ -17,6 +20,24 @@ def _reached(emu, pred, within_s: float = 30.0) -> bool:
                 return True
         time.sleep(0.002)
     return False
+
+
+def _when(emu, pred, then) -> None:
+    """In a thread: once `pred(emu)` holds, call `then()` (after 30 s regardless: a Ctrl-C
+    that never came would hang the suite)."""
+    threading.Thread(target=lambda: (_reached(emu, pred), then()), daemon=True).start()
+
+
+def _clean_stop(emu, path, stop) -> None:
+    """The Ctrl-C stopped it without a reset in motion: no ALARM:3, and the journal resumes
+    it without --rehomed."""
+    assert stop is not None and stop.cancelled, stop
+    assert "ALARM:3" not in str(stop) and "--rehomed" not in str(stop)
+    assert emu.state != "Alarm"
+    wire = bytes(emu.received).replace(b"?", b"")
+    assert wire.endswith(b"\x18M5\n")                        # the reset, spindle off
+    st = jr.read(path.with_name("job.nc.journal"))
+    assert st.records[-1]["kind"] == "cancel"
 
 
 def test_the_emulator_s_door_parks_waits_and_resumes_only_closed():
@@ -50,6 +71,51 @@ def test_the_emulator_s_door_parks_waits_and_resumes_only_closed():
 
 def _wait(emu, pred) -> None:
     assert _reached(emu, pred, 10.0), "the emulator never got there"
+
+
+def test_a_stop_while_the_door_parks_waits_for_it_and_keeps_the_position(tmp_path):
+    """Ctrl-C as the door opens: GRBL ignores the feed hold at a door and parks (Door:2, a
+    motion: a reset in it throws ALARM:3). The stop waited `hold_wait` for a Hold:0 or Idle
+    that never came, then reset in the parking move, and the position was lost. It now waits
+    the parking out and resets at Door:1, parked."""
+    lines = cnc_lines(400)
+    path = write(tmp_path, lines)
+    emu = grbl(speed=20.0, park_s=1.5, faults=Faults(door_after=100))
+    cancel = Cancel()
+    _when(emu, lambda e: e.door_phase == "parking", lambda: cancel.cancel("interrupted (test)"))
+    _, stop = run(emu, path, "grbl", cancel=cancel, options={"hold_wait_s": 0.5})
+    _clean_stop(emu, path, stop)
+    assert emu.events.index("door-open") < emu.events.index("reset")
+    assert emu.state == "Door" and emu.door_phase == "parked"   # still ajar after the reset
+
+
+def test_a_stop_as_the_door_restores_holds_the_cycle_it_resumed(tmp_path):
+    """Ctrl-C while the closed door restores from parking (Door:3, `~` pressed): the feed hold
+    is ignored, and GRBL then runs on cutting. The stop waited for a hold that was never
+    made and reset in the cut (ALARM:3). It now sends the hold again once a report says Run."""
+    lines = cnc_lines(400)
+    path = write(tmp_path, lines)
+    emu = grbl(speed=2.0, park_s=0.3, faults=Faults(door_after=20, door_close_s=0.1))
+    cancel = Cancel()
+    at_cancel: list[int] = []
+    _when(emu, lambda e: e.door_phase == "parked" and not e.door_open,
+          lambda: _press_then(emu, cancel, at_cancel))
+    _, stop = run(emu, path, "grbl", cancel=cancel)
+    _clean_stop(emu, path, stop)
+    assert "door-resumed" in emu.events
+    wire = bytes(emu.received).replace(b"?", b"")
+    assert wire.count(b"!") >= 2                              # held again once it ran on
+    assert emu.events.index("door-resumed") < emu.events.index("reset")
+    # it cut on only until the next report (0.1 s blocks); it ran its 15 planned blocks
+    assert len(emu.executed) - at_cancel[0] < 8
+
+
+def _press_then(emu, cancel, at_cancel: list[int]) -> None:
+    """The machine's cycle start at the closed door, then Ctrl-C while it restores."""
+    with emu._lock:
+        emu.on_byte(0x7E)
+        at_cancel.append(len(emu.executed))
+    cancel.cancel("interrupted (test)")
 
 
 def test_the_resume_key_at_a_closed_door_runs_through_the_door_states(tmp_path):
