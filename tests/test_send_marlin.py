@@ -443,13 +443,36 @@ def test_a_pause_the_firmware_ran_itself_holds_the_stream_until_it_says_resumed(
     emu = marlin(faults=Faults(firmware_pause_after=101))
     res, stop = run_or_give_up(emu, write(tmp_path, lines, "p.gcode"), "marlin", 60.0)
     assert stop is None, stop
-    assert emu.lcd_pause_rx == b""                          # not a byte while it was paused
+    # the line N101 goes on N100's ok, which comes ahead of `paused` (the pause runs after
+    # that command); nothing after it while it was paused
+    n101 = marlin_frame(101, expected(lines, "marlin")[100])
+    assert emu.lcd_pause_rx == n101
     assert _file_cmds(emu) == expected(lines, "marlin")
     assert emu.executed_n[1:] == list(range(1, 301))
     assert [w for w in res.warnings if "//action:paused" in w] == [
         "the printer paused itself (//action:paused): nothing more is sent until it resumes"]
     assert [m for m in res.messages if m.startswith("//action:")] == [
         "//action:paused", "//action:resumed"]                 # the firmware's own words
+
+
+def test_a_firmware_pause_whose_resumed_was_lost_ends_at_the_printer_s_next_ok(tmp_path):
+    # `//action:resumed` lost on the wire held the stream for ever (until Ctrl-C), the printer
+    # resumed and standing idle, hot, on the part. Marlin answers a line only once it has run
+    # it and its own pause (M600) runs none, so the ok of N101, sent before the pause, is the
+    # printer going on; the print ends as it would have, every line once
+    lines = printer_lines(300)
+    emu = marlin(faults=Faults(firmware_pause_after=101, resumed_lost=True))
+    res, stop = run_or_give_up(emu, write(tmp_path, lines, "p.gcode"), "marlin", 60.0)
+    assert stop is None, stop
+    assert "lost //action:resumed" in emu.events
+    n101 = marlin_frame(101, expected(lines, "marlin")[100])
+    assert emu.lcd_pause_rx == n101                         # nothing more while it was paused
+    assert _file_cmds(emu) == expected(lines, "marlin")
+    assert emu.executed_n[1:] == list(range(1, 301))
+    assert [m for m in res.messages if m.startswith("//action:")] == ["//action:paused"]
+    assert [w for w in res.warnings if "resumed" in w] == [
+        "the printer answered a line while it had paused itself, so it has resumed (its "
+        "//action:resumed was not seen): printing on"]
 
 
 @pytest.mark.parametrize("action, reason", [

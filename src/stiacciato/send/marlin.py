@@ -106,7 +106,7 @@ class _Flow:
     held_n: int = -1                          # line number of the pause already handled
     ignored_n: int = -1                       # a pause the firmware called unknown
     host_pause: tuple[Line, int] | None = None   # its pause line and our M400's number
-    lcd_paused: bool = False                  # the display asked to pause (//action:pause)
+    lcd_paused: str | None = None             # the printer's pause word (pause, paused)
     waited: tuple[int, int] = (-1, 0)         # `wait`s seen with that line at the head
 
 
@@ -371,13 +371,13 @@ class MarlinStreamer(Streamer):
             raise _Stop("the printer was killed (//action:poweroff, Marlin's "
                         "ACTION_ON_KILL: it halted)", self._acked_line, kind="killed")
         if what in ("pause", "paused") and not flow.lcd_paused:
-            flow.lcd_paused = True
+            flow.lcd_paused = what
             self.warn(f"the printer {_PAUSED_BY[what]} ({msg.strip()}): nothing more "
                       "is sent until it resumes")
             self.progress.message = f"paused: the printer {_PAUSED_BY[what]}"
             self._emit(force=True)
         elif what in ("resume", "resumed") and flow.lcd_paused:
-            flow.lcd_paused = False
+            flow.lcd_paused = None
             self.progress.message = None
 
     def _on_resend(self, flow: _Flow, n: int, now: float) -> None:
@@ -420,6 +420,13 @@ class MarlinStreamer(Streamer):
             # rejected line, not a new one.
             flow.resend_at = None
             return
+        if flow.lcd_paused == "paused":
+            # Marlin answers a line once it has run it, and its own pause runs none
+            # until it resumes (the ok of the line before came ahead of `paused`)
+            flow.lcd_paused = None
+            self.progress.message = None
+            self.warn("the printer answered a line while it had paused itself, so it "
+                      "has resumed (its //action:resumed was not seen): printing on")
         if not flow.inflight:
             self.warn("an 'ok' with no line outstanding (ignored)")
             return

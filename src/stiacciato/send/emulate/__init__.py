@@ -46,6 +46,7 @@ OPTIONS: dict[str, tuple[tuple[str, ...], str]] = {
     "lcd_cancel_after": (("marlin",), "count"),
     "lcd_pause_after": (("marlin",), "count"),
     "firmware_pause_after": (("marlin",), "count"),   # //action:paused, then resumed
+    "resumed_lost": (("marlin",), "flag"),            # ... that resumed lost on the wire
     "disconnect_after": (("marlin",), "count"),       # //action:disconnect
     "poweroff_after": (("marlin",), "count"),         # //action:poweroff (killed)
     "no_ok_after_resend": (("marlin",), "flag"),

@@ -48,9 +48,10 @@ class Faults:
     lcd_cancel_after: int | None = None
     lcd_pause_after: int | None = None
     # Marlin pausing itself (M600, a filament runout: ADVANCED_PAUSE_FEATURE) at that many lines
-    # acknowledged: `//action:paused`, then `//action:resumed` LCD_PAUSE_S later; the host only
-    # mirrors it (OctoPrint sends nothing, and holds its stream back meanwhile)
+    # acknowledged: `//action:paused`, then `//action:resumed` LCD_PAUSE_S later; its queue
+    # stands meanwhile (pause_print's wait reads no serial: what the host sends waits, then runs)
     firmware_pause_after: int | None = None
+    resumed_lost: bool = False            # Marlin: that pause's `//action:resumed` never arrives
     # Marlin: `//action:disconnect` (the printer lets go of the host) or `//action:poweroff`
     # (ACTION_ON_KILL, sent when the printer is killed) as that many lines are acknowledged
     disconnect_after: int | None = None

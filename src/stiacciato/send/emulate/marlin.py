@@ -72,6 +72,7 @@ class MarlinEmulator(Emulator):
         self.lcd_resume_word = "resume"          # ... saying so: `resume`, or `resumed` after
                                                  # a pause the firmware ran itself
         self.lcd_pause_rx: bytes | None = None   # what the host sent while it was paused
+        self.events: list[str] = []              # what happened off the wire (a lost word)
         self._lcd_pause_from = 0
         self.temp = {"T": ROOM_C, "B": ROOM_C}
         self.target = {"T": 0.0, "B": 0.0}
@@ -175,7 +176,17 @@ class MarlinEmulator(Emulator):
         if self.lcd_resume_at is not None and now >= self.lcd_resume_at:
             self.lcd_resume_at = None
             self.lcd_pause_rx = bytes(self.received[self._lcd_pause_from:])
-            self.emit(f"//action:{self.lcd_resume_word}")
+            if self.lcd_resume_word == "resumed" and self.faults.resumed_lost:
+                self.events.append("lost //action:resumed")
+            else:
+                self.emit(f"//action:{self.lcd_resume_word}")
+        if self.lcd_resume_at is not None and self.lcd_resume_word == "resumed":
+            # the firmware's own pause (M600's wait_for_confirmation): the queue stands, and
+            # HOST_KEEPALIVE says so
+            if now >= self.next_keepalive:
+                self.next_keepalive = now + self.keepalive
+                self.emit("echo:busy: paused for user")
+            return min(self.lcd_resume_at, self.next_keepalive)
         if self.wait_heater is not None:
             h = self.wait_heater
             if now >= self.next_temp_report:
@@ -284,10 +295,14 @@ class MarlinEmulator(Emulator):
         # printed here just ahead of the ok so that the host has it before it could send more
         if f.lcd_cancel_after is not None and self.acks == f.lcd_cancel_after:
             self.emit("//action:cancel")
+        paused_after_ok = False
         for after, pause, resume in ((f.lcd_pause_after, "pause", "resume"),
                                      (f.firmware_pause_after, "paused", "resumed")):
             if after is not None and self.acks == after:
-                self.emit(f"//action:{pause}")
+                if pause == "pause":
+                    self.emit("//action:pause")
+                else:       # a runout's M600 runs after this command, whose ok comes first
+                    paused_after_ok = True
                 self.lcd_resume_at = now + LCD_PAUSE_S
                 self.lcd_resume_word = resume
                 self._lcd_pause_from = len(self.received)
@@ -309,6 +324,9 @@ class MarlinEmulator(Emulator):
         else:
             self.emit(f'echo:Unknown command: "{cmd.text}"')
             self.emit("ok")
+        if paused_after_ok:
+            self.emit("//action:paused")
+            self.next_keepalive = now + self.keepalive
         if f.stray_ok_after is not None and self.acks == f.stray_ok_after:
             self.emit("ok")
         if f.reset_after is not None and self.acks == f.reset_after:
