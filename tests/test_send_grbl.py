@@ -401,6 +401,26 @@ def test_an_error_stop_holds_before_the_reset_so_the_position_is_kept(tmp_path):
     assert stop is None and res.completed
 
 
+def test_a_ctrl_c_whose_reset_came_in_motion_resumes_only_rehomed(tmp_path):
+    """Ctrl-C holds, waits for the machine to stop, then resets; if it never stopped (its `!`
+    lost on the wire here; a slow deceleration alike) the reset came in motion, ALARM:3, the
+    position lost. An error stop said so in its reason; Ctrl-C journalled a plain cancel, and
+    the resume went on without --rehomed."""
+    path = write(tmp_path, cnc_lines(3000))
+    emu = grbl(speed=5.0, faults=Faults(hold_lost=True))
+    cancel = Cancel()
+    threading.Timer(0.6, cancel.cancel, ("interrupted (test)",)).start()
+    _, stop = run(emu, path, "grbl", cancel=cancel, options={"hold_wait_s": 0.3})
+    assert stop is not None and stop.cancelled
+    assert "lost hold" in emu.events and emu.state == "Alarm"      # reset in motion
+    assert "interrupted (test); the reset raised GRBL ALARM:3" in str(stop)
+    assert "home it or zero it again, then resume with --resume --rehomed" in str(stop)
+    st = jr.read(path.with_name("job.nc.journal"))
+    assert st.records[-1]["kind"] == "cancel" and "ALARM:3" in st.stop_reason
+    _resume_needs_rehomed(path, r"stopped on GRBL ALARM:3, after which the machine's position "
+                          r"is likely lost.*--rehomed")
+
+
 def test_nothing_is_sent_behind_a_block_that_writes_eeprom(tmp_path):
     # G10 L2/L20, G28.1 and G30.1 write EEPROM with the AVR's interrupts off: every byte that
     # reaches GRBL meanwhile is lost, and a line that loses bytes can still parse as another

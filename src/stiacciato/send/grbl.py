@@ -736,17 +736,12 @@ class GrblStreamer(Streamer):
                 self.journal.revise_complete(self._complete)
         try:
             if stop.kind == "cancel":
-                notes.append(self._cancel_sequence())
+                notes.append(self._cancel_sequence(stop))
             elif stop.reset:
                 # purge GRBL's buffer so nothing more runs, but hold first: a reset while the
                 # machine moves loses its position (ALARM:3), and a resume would cut offset
                 self._hold()
-                alarms: list[str] = []
-                self._write(RESET)
-                self._wait_for(lambda m: (m.startswith("ALARM:") and alarms.append(m)) is None
-                               and is_banner(m), self.boot_wait)
-                if alarms:           # journalled with the reason, so a resume asks --rehomed
-                    stop.reason += f"; the reset raised GRBL {alarms[0]}"
+                self._reset(stop)
         except (LinkLost, StiacciatoError):
             notes.append("the controller could not be reached to stop it")
         journal_stop(self.journal, stop.kind if stop.kind in ("cancel", "lost") else "stop",
@@ -784,11 +779,23 @@ class GrblStreamer(Streamer):
             elif msg and msg.startswith("<Run"):
                 self._write(b"!")
 
-    def _cancel_sequence(self) -> str:
-        """Ctrl-C: feed hold, wait for the stop, soft reset, spindle off."""
-        self._hold()
+    def _reset(self, stop: _Stop) -> None:
+        """Soft reset, waited for (its banner). An alarm it raised (ALARM:3: the machine still
+        moved, the position is lost) joins the stop's reason, journalled, so a resume asks
+        --rehomed."""
+        alarms: list[str] = []
         self._write(RESET)
-        self._wait_for(is_banner, self.boot_wait)
+        self._wait_for(lambda m: (m.startswith("ALARM:") and alarms.append(m)) is None
+                       and is_banner(m), self.boot_wait)
+        if alarms:
+            stop.reason += f"; the reset raised GRBL {alarms[0]}"
+
+    def _cancel_sequence(self, stop: _Stop) -> str:
+        """Ctrl-C: feed hold, wait for the stop, soft reset, spindle off. A reset that still
+        came in motion says so in the reason, as an error stop's does (it was journalled as a
+        plain cancel, and the resume went without --rehomed)."""
+        self._hold()
+        self._reset(stop)
         self.link.drain()
         self._write(b"M5\n")
         self._wait_for(lambda m: m == "ok" or m.startswith("error:"), 1.0)

@@ -52,6 +52,7 @@ OPTIONS: dict[str, tuple[tuple[str, ...], str]] = {
     "no_ok_after_resend": (("marlin",), "flag"),
     "resume_continue": (("marlin",), "flag"),   # 0: a Marlin without M0/M1 (no display, no
                                                 # EMERGENCY_PARSER)
+    "hold_lost": (("grbl",), "flag"),      # every `!` lost on the wire
     "door_after": (("grbl",), "count"),    # the safety door opens (Door:2, then 1)
     "door_close_s": (("grbl",), "seconds"),   # ... and closes that much later (Door:0)
     "park_s": (("grbl",), "seconds"),      # how long parking (and restoring from it) moves

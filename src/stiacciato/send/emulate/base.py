@@ -64,6 +64,7 @@ class Faults:
     # Door:1 parked and ajar), and closes door_close_s later (Door:0: `~` resumes); without
     # door_close_s it stays open until the test closes it (`close_door`)
     door_after: int | None = None
+    hold_lost: bool = False               # GRBL: every feed hold byte (`!`) is lost on the wire
     door_close_s: float | None = None
 
 

@@ -256,6 +256,9 @@ class GrblEmulator(Emulator):
         if b == 0x3F:      # ?
             self.pending_status += 1
             return
+        if b == 0x21 and self.faults.hold_lost:
+            self.events.append("lost hold")
+            return
         if b == 0x21:      # ! feed hold
             self.events.append("hold")
             if self.state == "Jog":      # a hold during a jog cancels it (GRBL 1.1)
