@@ -421,6 +421,20 @@ def test_a_ctrl_c_whose_reset_came_in_motion_resumes_only_rehomed(tmp_path):
                           r"is likely lost.*--rehomed")
 
 
+def test_a_ctrl_c_waits_out_a_slow_deceleration_before_the_reset(tmp_path):
+    """A feed hold from a fast feed on a machine of low acceleration decelerates for seconds
+    (Hold:1, a reset then throws ALARM:3). The stop reset after hold_wait whatever the report
+    said, and the position was lost; it now waits for Hold:0."""
+    path = write(tmp_path, cnc_lines(3000))
+    emu = grbl(speed=5.0, decel_s=1.0)
+    cancel = Cancel()
+    threading.Timer(0.6, cancel.cancel, ("interrupted (test)",)).start()
+    _, stop = run(emu, path, "grbl", cancel=cancel, options={"hold_wait_s": 0.3})
+    assert stop is not None and stop.cancelled
+    assert emu.state != "Alarm" and "ALARM" not in str(stop) and "--rehomed" not in str(stop)
+    assert _tail_after_cancel(emu).replace(b"?", b"") == b"!\x18M5\n"
+
+
 def test_nothing_is_sent_behind_a_block_that_writes_eeprom(tmp_path):
     # G10 L2/L20, G28.1 and G30.1 write EEPROM with the AVR's interrupts off: every byte that
     # reaches GRBL meanwhile is lost, and a line that loses bytes can still parse as another

@@ -62,9 +62,10 @@ _UNSEEN_WHY = (f"{ALARM_UNSEEN}, lost or garbled on the wire, so its code and wh
 # limit does (ALARM:1/2: protocol.c's critical loop serves no status until a reset), so with the
 # ALARM line lost on the wire the position may be lost; a board that hung or restarted alike.
 STOPPED_ANSWERING = "GRBL stopped answering"
-# A safety door's parking retract, or the restore from it, can move for seconds (GRBL parks
-# at PARKING_RATE): a stop waits this long for it rather than reset in motion (ALARM:3).
-PARK_WAIT_S = 60.0
+# A feed hold's deceleration (Hold:1: a heavy machine at a low $120 from a fast feed), a
+# safety door's parking retract or the restore from it (GRBL parks at PARKING_RATE) can move
+# for seconds: a stop waits this long for them rather than reset in motion (ALARM:3).
+STOP_WAIT_S = 60.0
 POS_TOL_MM = 0.02         # reported vs programmed position: about a step, far less than a stop
 
 
@@ -761,10 +762,11 @@ class GrblStreamer(Streamer):
     def _hold(self) -> None:
         """Feed hold, and wait (up to `hold_wait`) until the machine has come to rest.
 
-        At a safety door GRBL ignores the hold: parked (Door:0, Door:1) it is at rest, but
-        parking or restoring from it (Door:2, Door:3) moves, and a reset then throws ALARM:3,
-        so that is waited out (up to PARK_WAIT_S); a cycle the door let go on again (closed
-        and resumed meanwhile) reports Run, and is held again."""
+        A hold still decelerating (Hold:1) moves, and a reset then throws ALARM:3: it is
+        waited out (up to STOP_WAIT_S). At a safety door GRBL ignores the hold: parked
+        (Door:0, Door:1) it is at rest, but parking or restoring from it (Door:2, Door:3)
+        moves, and is waited out alike; a cycle the door let go on again (closed and resumed
+        meanwhile) reports Run, and is held again."""
         self._write(b"!")
         start = time.monotonic()
         end = start + self.hold_wait
@@ -774,8 +776,8 @@ class GrblStreamer(Streamer):
             if msg and msg.startswith(("<Hold:0", "<Idle", "<Alarm", "<Check", "<Door:0",
                                        "<Door:1")):
                 break
-            if msg and msg.startswith(("<Door:2", "<Door:3")):
-                end = max(end, start + PARK_WAIT_S)
+            if msg and msg.startswith(("<Hold:1", "<Door:2", "<Door:3")):
+                end = max(end, start + STOP_WAIT_S)
             elif msg and msg.startswith("<Run"):
                 self._write(b"!")
 

@@ -56,6 +56,7 @@ OPTIONS: dict[str, tuple[tuple[str, ...], str]] = {
     "door_after": (("grbl",), "count"),    # the safety door opens (Door:2, then 1)
     "door_close_s": (("grbl",), "seconds"),   # ... and closes that much later (Door:0)
     "park_s": (("grbl",), "seconds"),      # how long parking (and restoring from it) moves
+    "decel_s": (("grbl",), "seconds"),     # how long a feed hold decelerates (Hold:1)
     "probe_z": (("grbl",), "mm"),          # machine Z of a touch plate's top (G38.2 meets it)
     # 0: a board that keeps power and position when the port opens (stty -hupcl), without
     # which a printer's --resume can never be rehearsed: every connection restarts the board

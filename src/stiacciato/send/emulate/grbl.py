@@ -81,7 +81,7 @@ class GrblEmulator(Emulator):
                  latency_s: float = 0.0, faults: Faults | None = None,
                  reset_on_open: bool = True, report_buffer: bool = True,
                  probe_z: float | None = None, z_accel_mm_s2: float = 10.0,
-                 park_s: float = 0.3) -> None:
+                 park_s: float = 0.3, decel_s: float = 0.0) -> None:
         super().__init__(baud=baud, latency_s=latency_s, faults=faults, reset_on_open=reset_on_open)
         self.rx_size = rx_buffer
         self.planner_size = planner_blocks
@@ -112,6 +112,7 @@ class GrblEmulator(Emulator):
         self._booted = False
         # the safety door (GRBL 1.1 with parking): its switch is an input, kept over resets
         self.park_s = park_s              # the parking retract's time, and the restore's
+        self.decel_s = decel_s            # a feed hold's deceleration (Hold:1), wall clock
         self.door_open = False
         self._door_close_at: float | None = None
         self._reset_state(initial=True)
@@ -157,6 +158,7 @@ class GrblEmulator(Emulator):
         # "parking" (Door:2), "parked" (Door:1 ajar, Door:0 closed) or "restoring" (Door:3)
         self.door_phase: str | None = None
         self._door_until = 0.0
+        self._decel_until = 0.0          # a feed hold decelerates (Hold:1) until then
         if self.door_open:               # GRBL's startup check: a door ajar is a door state
             self.state, self.door_phase = "Door", "parked"
 
@@ -273,6 +275,7 @@ class GrblEmulator(Emulator):
                 self.hold_remaining = max(0.0, (self.current_end or now) - now)
                 self.current_end = None
                 self.state = "Hold"
+                self._decel_until = now + self.decel_s
             return
         if b == 0x7E:      # ~ cycle start
             self.events.append("resume")
@@ -349,7 +352,8 @@ class GrblEmulator(Emulator):
         # Reset while blocks execute loses position (ALARM:3); after a completed hold it doesn't.
         # A jog is motion too (motion_control.c mc_reset: STATE_CYCLE | STATE_HOMING | STATE_JOG).
         moving = self.state in ("Run", "Jog") or (
-            self.state == "Door" and self.door_phase in ("parking", "restoring"))
+            self.state == "Door" and self.door_phase in ("parking", "restoring")) or (
+            self.state == "Hold" and time.monotonic() < self._decel_until)
         if self.state == "Jog":          # the steppers stop where the jog has got to
             self._stop_jog()
         alarm = self.state == "Alarm"
@@ -876,7 +880,7 @@ class GrblEmulator(Emulator):
     def _status(self) -> str:
         state = self.state
         if state == "Hold":
-            state = "Hold:0"
+            state = "Hold:1" if time.monotonic() < self._decel_until else "Hold:0"
         elif state == "Door":
             state = "Door:" + {"parking": "2", "restoring": "3"}.get(
                 self.door_phase or "", "1" if self.door_open else "0")
