@@ -813,6 +813,26 @@ def test_the_fingerprint_records_the_settings_as_given_not_the_defaults(tmp_path
         assert stage.fingerprint(fake_ctx(tmp_path, profile))["settings"] == {}
 
 
+def test_a_setting_given_at_its_default_or_unread_by_the_machine_keeps_the_gcode_up_to_date(
+        tmp_path):
+    """`gcode JOB --direction x` (or `--allowance 0.3`, `rough = true`, ...) makes the G-code
+    that no option makes, but the record held it, so giving it and leaving it out in turn
+    rebuilt the mill's toolpath and simulated cut every time (minutes on a 24 MP job); and a
+    printer, which reads no [gcode] key, sliced again after a mill's `direction` was edited."""
+    defaults = {"direction": "x", "allowance_mm": 0.3, "rough": True, "simulate": True,
+                "rapid_mm_min": 3000}
+    ctx = fake_ctx(tmp_path, "grbl-router", {"rapid_mm_min": 3000.0}, defaults)
+    assert stage.fingerprint(ctx) == stage.fingerprint(fake_ctx(tmp_path, "grbl-router"))
+    # other values still count, and split_tools at all (its default depends on the tools)
+    ctx = fake_ctx(tmp_path, "grbl-router", {"split_tools": True}, {"direction": "y"})
+    assert stage.fingerprint(ctx)["settings"] == {"split_tools": True, "direction": "y"}
+    for profile in ("prusa-mk4", "polyjet"):
+        ctx = fake_ctx(tmp_path, profile, {"direction": "both", "stepover_mm": 0.5})
+        assert stage.fingerprint(ctx) == stage.fingerprint(fake_ctx(tmp_path, profile))
+    with pytest.raises(StiacciatoError, match="gcode.direction"):   # and still checked
+        stage.fingerprint(fake_ctx(tmp_path, "prusa-mk4", {"direction": "z"}))
+
+
 def test_a_finish_cut_half_a_millimetre_too_deep_is_reported_as_a_gouge():
     """The simulation measures gouges, not only material left: the same finish 0.5 mm lower."""
     import dataclasses

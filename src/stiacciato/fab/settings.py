@@ -33,7 +33,8 @@ class GcodeSettings:
     simulate: bool = True              # prove the program by a simulated cut
     rapid_mm_min: float = DEFAULT_RAPID_MM_MIN   # for the time estimate
     # the keys the job and the command line gave, as given: the fingerprint's record (defaults
-    # left out, as builds before this class recorded them, so their G-code stays up to date)
+    # left out, as builds before this class recorded them, so their G-code stays up to date;
+    # a key given at its default value is left out too)
     given: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
 
@@ -69,8 +70,14 @@ def parse(table: dict[str, Any] | None, options: dict[str, Any] | None = None,
         stepover_mm=float(merged["stepover_mm"]) if "stepover_mm" in merged else None,
         finish_tool=merged.get("finish_tool"), rough_tool=merged.get("rough_tool"),
         rough=bool(merged.get("rough", base.rough)))
+    # a key given at its default (`--direction x`, `allowance_mm = 0.3`) makes the same G-code
+    # as no key: left out of the record, it does not rebuild the stage (split_tools and the
+    # tool names are kept: what they default to depends on the profile's tools)
+    defaults = {"direction": base.direction, "allowance_mm": base.allowance_mm,
+                "rough": base.rough, "simulate": True, "rapid_mm_min": DEFAULT_RAPID_MM_MIN}
+    given = {k: v for k, v in merged.items() if not (k in defaults and v == defaults[k])}
     return GcodeSettings(tp, merged.get("split_tools"), bool(merged.get("simulate", True)),
-                         float(merged.get("rapid_mm_min", DEFAULT_RAPID_MM_MIN)), merged)
+                         float(merged.get("rapid_mm_min", DEFAULT_RAPID_MM_MIN)), given)
 
 
 _OPTION_NAMES = {"stepover_mm": "--stepover", "allowance_mm": "--allowance",

@@ -45,12 +45,15 @@ FORMAT = 3
 
 
 def fingerprint(ctx: Any) -> dict[str, Any]:
-    """The profile (and its slicer config), the [gcode] table, the gcode options, FORMAT."""
+    """The profile (and its slicer config), the [gcode] table, the gcode options, FORMAT.
+    Only a mill's toolpath reads [gcode]: a printer's slicing and an export-only profile do not,
+    so for them an edit there (a mill's `direction`) does not slice the print again."""
     prof = ctx.profile
     cfg = prof.fdm.slicer_config if prof.fdm is not None else None
+    given = settings(ctx).given
     return {"format": FORMAT, "profile": prof.values, "kind": prof.kind,
             "slicer_config": file_digest(cfg) if cfg is not None else None,
-            "settings": settings(ctx).given}
+            "settings": given if prof.kind == "cnc" else {}}
 
 
 def _relief_of(solid: Any) -> Relief:
