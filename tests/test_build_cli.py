@@ -246,6 +246,24 @@ def test_the_toolpaths_warnings_are_printed_by_gcode_and_build(tmp_path):
     assert r.output.count(warning) == 1
 
 
+def test_gcode_prints_the_scenes_warnings_as_build_does(tmp_path):
+    """`gcode JOB` is `build JOB --until gcode`, but printed only the G-code stage's warnings: a
+    region flattened to the background, a slot down to the base, a V the detector disagrees
+    with went unsaid by the command the README's G-code section starts with, and were milled."""
+    toml = TOML.replace("height_at = [300, 250]", "height_at = [5, 2]")   # on background
+    root = write_job(tmp_path / "job", toml + "\n[relief]\nwidth_mm = 60\n", SHAPES)
+    warning = ("  warning: region 'bird' has reference grey 0 at (115.0, 320.0): all its 651 "
+               "pixels lie at the background's level, so it has no relief: its height_at [5, 2] "
+               "reads grey 0 there")
+    r = run("gcode", root, "--profile", "grbl-router", "--no-sim")
+    assert r.exit_code == 0, r.output
+    assert r.output.count(warning) == 1
+    r = run("build", root, "--profile", "grbl-router", "--until", "gcode", "--quiet")
+    assert r.exit_code == 0, r.output
+    assert "(up to date: heightmap, relief, solid" in r.output
+    assert r.output.count(warning) == 1
+
+
 def test_a_depth_or_lift_from_the_command_line_is_named_by_its_option(tmp_path):
     """The tactile limit's refusals said `job.toml: depth_mm 0.5 cannot hold ...` for a
     `--depth-mm 0.5` job.toml never held, and `lift = true (or --lift)` for `--no-lift`."""

@@ -139,6 +139,15 @@ class BuildResult:
                      if f.endswith((".gcode", ".nc")))
 
 
+def report_warnings(report: dict[str, Any], gcode: bool = True) -> list[str]:
+    """A build's warnings in the order they are printed: the perspective's (a V the detector
+    disagrees with), the scene's and relief's (a slot down to the base, a region flattened to
+    the background), then, with `gcode`, the G-code stage's. Every command that builds names
+    them: a job with a slot in it is milled with the slot."""
+    found = report.get("perspective", {}).get("warnings", []) + report.get("warnings", [])
+    return found + (report.get("gcode", {}).get("warnings", []) if gcode else [])
+
+
 def _out_folder(out: str | Path | None, root: Path) -> Path:
     """--out made absolute, or the job's out/. Either is checked for a link that leads nowhere,
     --out before it is resolved: resolving followed `--out LINK` to its missing target (which

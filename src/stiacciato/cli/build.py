@@ -77,8 +77,7 @@ def command(job: Path, out: Path | None, until: str | None, profile: str | None,
     click.echo(f"  V = ({rep['vanishing_point'][0]:.2f}, {rep['vanishing_point'][1]:.2f}); "
                f"{len(regions)} regions; {rep['background_pixels']} background pixels; "
                f"{clipped} clipped pixels")
-    for w in (rep.get("perspective", {}).get("warnings", []) + rep.get("warnings", [])
-              + rep.get("gcode", {}).get("warnings", [])):
+    for w in pipeline.report_warnings(rep):
         click.echo(f"  warning: {w}")
     if "relief" in rep and "relief" in rep["stages"]:
         r = rep["relief"]

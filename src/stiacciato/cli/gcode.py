@@ -42,6 +42,8 @@ def command(job: Path, out: Path | None, profile: str | None, direction: str | N
     click.echo(f"gcode for {rep['job']} -> {result.out_dir} ({rep['timings_s']['total']:.2f} s)")
     for name in g.get("files", []):
         click.echo(f"  {name}")
+    for w in pipeline.report_warnings(rep, gcode=False):   # its own come with the summary
+        click.echo(f"  warning: {w}")
     echo_summary(g)
 
 
