@@ -69,6 +69,29 @@ def test_second_run_skips_everything_and_an_edit_rebuilds_one_job(tmp_path):
     assert forced.outcomes[0].status == "built"
 
 
+def test_the_summary_and_the_record_name_each_jobs_warnings(tmp_path):
+    """`build` prints a job's warnings (a slot down to the base, a region flattened to the
+    background); a batch printed none and batch.json kept none, so twenty jobs built
+    overnight hid them all until each report.json was opened."""
+    root = tmp_path / "jobs"
+    write_job(root / "a", TOML, SHAPES)
+    write_job(root / "b", TOML.replace("height_at = [300, 250]", "height_at = [5, 2]"), SHAPES)
+    warning = ("region 'bird' has reference grey 0 at (115.0, 320.0): all its 651 pixels lie "
+               "at the background's level, so it has no relief: its height_at [5, 2] reads "
+               "grey 0 there")
+    for status in ("built", "up to date"):
+        record = tmp_path / "batch.json"
+        r = run_cli(root, "-j", "1", "--until", "heightmap", "--json", record, "--quiet")
+        assert r.exit_code == 0, r.output
+        lines = r.output.splitlines()
+        at = next(i for i, ln in enumerate(lines) if ln.startswith(f"  {status:<11} {root / 'b'}"))
+        assert lines[at + 1].strip().startswith(f"warning: {warning}")
+        assert sum("warning:" in ln for ln in lines) == 1        # a's none, b's one
+        jobs = {os.path.basename(j["job"]): j for j in json.loads(record.read_text())["jobs"]}
+        assert jobs["a"]["warnings"] == [] and jobs["a"]["status"] == status
+        assert [w[:len(warning)] for w in jobs["b"]["warnings"]] == [warning]
+
+
 def test_without_keep_going_no_new_job_starts_after_a_failure(three):
     jobs = batch.find_jobs([three])
     result = batch.run([jobs[2], jobs[0], jobs[1]], workers=1, until="heightmap")

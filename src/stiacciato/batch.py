@@ -35,6 +35,7 @@ class JobOutcome:
     skipped: tuple[str, ...] = ()
     seconds: float = 0.0
     error: str | None = None
+    warnings: tuple[str, ...] = ()   # the build's report's, as `build` prints them
 
 
 @dataclass(frozen=True)
@@ -169,7 +170,8 @@ def _build_one(job: str, until: str | None, profile: str | None, force: bool,
         # pool's worker loop would catch the exit and wait for work from a batch that is gone
         os._exit(stop.code if isinstance(stop.code, int) else 1)
     status = "built" if result.ran else "up to date"
-    return JobOutcome(job, status, result.ran, result.skipped, time.perf_counter() - t0)
+    return JobOutcome(job, status, result.ran, result.skipped, time.perf_counter() - t0,
+                      warnings=tuple(pipeline.report_warnings(result.report)))
 
 
 def run(paths: Iterable[str | Path], *, workers: int | None = None, until: str | None = None,

@@ -114,6 +114,13 @@ def _live(run, on_event, rows: dict[str, list[str]], started: dict[str, float],
         return run(refresh)
 
 
+def _echo_warnings(o: batch.JobOutcome) -> None:
+    """A job's warnings under its line, as `build` prints them (a slot down to the base, a V
+    the detector disagrees with): the batch is how most jobs are built."""
+    for w in o.warnings:
+        click.echo(f"              warning: {w}")
+
+
 def _summary(result: batch.BatchResult, json_path: Path, head: str = "") -> None:
     built = [o for o in result.outcomes if o.status == "built"]
     fresh = [o for o in result.outcomes if o.status == "up to date"]
@@ -126,8 +133,10 @@ def _summary(result: batch.BatchResult, json_path: Path, head: str = "") -> None
                + (f", {stopped} interrupted" if stopped else ""))
     for o in built:
         click.echo(f"  built       {o.job}  ({', '.join(o.ran)}; {o.seconds:.1f} s)")
+        _echo_warnings(o)
     for o in fresh:
         click.echo(f"  up to date  {o.job}")
+        _echo_warnings(o)
     for o in result.failed:
         click.echo(f"  {o.status:<11} {o.job}: {o.error}")
     click.echo(f"  record: {json_path}")
