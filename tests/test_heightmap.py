@@ -304,6 +304,21 @@ on = "floor"
     assert {q.label: q for q in stage.compute(job3)[0].planes}["block"].type == "vertical-right"
 
 
+def test_check_says_where_v_came_from(tmp_path):
+    """`check` read `V = (300.00, 100.00) from given` for job.toml's vanishing_point (and
+    `from detected` for the detector's): the report's word, not where V came from."""
+    from click.testing import CliRunner
+    from stiacciato.cli import main
+
+    shapes = [poly("floor", [[0, 101], [599, 101], [599, 399], [0, 399]])]
+    for toml, says in ((BASE, "V = (300.00, 100.00) from vanishing_point in job.toml"),
+                       (TOML.split("[regions.wall_left]")[0], "V = (300.00, 100.00) from 3 lines")):
+        root = write_job(tmp_path / str(len(says)), toml, shapes)
+        r = CliRunner().invoke(main, ["check", str(root)])
+        assert r.exit_code == 0, r.output
+        assert r.output.splitlines()[0] == f"{root}: 600x400, 1 regions, {says}"
+
+
 def test_a_main_plane_with_a_type_is_reported_declared(tmp_path):
     toml = TOML.replace("[regions.floor]\nmain = true", "[regions.floor]\nmain = true\n"
                         "type = \"horizontal-lower\"")

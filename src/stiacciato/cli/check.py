@@ -10,6 +10,10 @@ from ..pipeline import check
 from ..scene.model import Plane
 
 
+# the report's perspective.source as the line reads it ("from given" said nothing of where)
+_SOURCES = {"given": "vanishing_point in job.toml", "detected": "the detector"}
+
+
 @click.command("check")
 @click.argument("job", type=click.Path(path_type=Path))
 @click.option("--profile", help="Machine profile to check the job's sizes and [gcode] against "
@@ -20,8 +24,10 @@ def command(job: Path, profile: str | None) -> None:
     planes = c.heightmap.planes
     h, w = c.job.labels.shape
     vp = c.vp
+    source = c.vp_section.get("source", "detected")   # the report's word: given, N lines, detected
+    source = _SOURCES.get(source, source)
     click.echo(f"{c.job.root}: {w}x{h}, {len(planes)} regions, "
-               f"V = ({vp[0]:.2f}, {vp[1]:.2f}) from {c.vp_section.get('source', 'detector')}")
+               f"V = ({vp[0]:.2f}, {vp[1]:.2f}) from {source}")
     for warning in c.warnings:
         click.echo(f"  warning: {warning}")
     header = f"  {'region':<24} {'type':<17} {'how':<9} {'G_ref':>7} {'pixels':>9}  contact"
