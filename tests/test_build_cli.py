@@ -264,6 +264,21 @@ def test_gcode_prints_the_scenes_warnings_as_build_does(tmp_path):
     assert r.output.count(warning) == 1
 
 
+def test_gcode_says_which_stages_ran_and_which_were_up_to_date(tmp_path):
+    """`gcode` printed `gcode for JOB -> OUT (0.01 s)` whether it had built or found
+    everything up to date; it says so now as `build` does."""
+    root = write_job(tmp_path / "job", TOML + "\n[relief]\nwidth_mm = 60\n", SHAPES)
+    head = f"gcode for {root} -> {root / 'out'}: "
+    r = run("gcode", root, "--profile", "grbl-router", "--no-sim")
+    assert r.exit_code == 0, r.output
+    assert r.output.startswith(head + "heightmap, relief, solid, gcode in ")
+    r = run("gcode", root, "--profile", "grbl-router", "--no-sim")
+    assert r.output.startswith(head + "nothing (up to date: heightmap, relief, solid, gcode) in ")
+    (root / "job.toml").write_text((root / "job.toml").read_text() + "[gcode]\ndirection = 'y'\n")
+    r = run("gcode", root, "--profile", "grbl-router", "--no-sim")
+    assert r.output.startswith(head + "gcode (up to date: heightmap, relief, solid) in ")
+
+
 def test_a_depth_or_lift_from_the_command_line_is_named_by_its_option(tmp_path):
     """The tactile limit's refusals said `job.toml: depth_mm 0.5 cannot hold ...` for a
     `--depth-mm 0.5` job.toml never held, and `lift = true (or --lift)` for `--no-lift`."""

@@ -11,7 +11,7 @@ import click
 from .. import pipeline
 from ..send.session import check_machine
 from ..errors import StiacciatoError
-from .gcode import echo_summary, jog_command, zero_after_roughing
+from .gcode import echo_summary, jog_command, stages_done, zero_after_roughing
 from .progress import reporter
 
 
@@ -68,10 +68,7 @@ def command(job: Path, out: Path | None, until: str | None, profile: str | None,
                                 progress=progress,
                                 options={k: v for k, v in options.items() if v is not None})
     rep = result.report
-    done = ", ".join(result.ran) or "nothing"
-    click.echo(f"built {rep['job']} -> {result.out_dir}: {done}"
-               + (f" (up to date: {', '.join(result.skipped)})" if result.skipped else "")
-               + f" in {rep['timings_s']['total']:.2f} s")
+    click.echo(f"built {rep['job']} -> {result.out_dir}: {stages_done(result)}")
     regions = rep.get("regions", {})
     clipped = sum(r["clipped_pixels"] for r in regions.values())
     click.echo(f"  V = ({rep['vanishing_point'][0]:.2f}, {rep['vanishing_point'][1]:.2f}); "

@@ -39,12 +39,21 @@ def command(job: Path, out: Path | None, profile: str | None, direction: str | N
                             options={"gcode": opts}, force=force)
     rep = result.report
     g = rep.get("gcode", {})
-    click.echo(f"gcode for {rep['job']} -> {result.out_dir} ({rep['timings_s']['total']:.2f} s)")
+    click.echo(f"gcode for {rep['job']} -> {result.out_dir}: {stages_done(result)}")
     for name in g.get("files", []):
         click.echo(f"  {name}")
     for w in pipeline.report_warnings(rep, gcode=False):   # its own come with the summary
         click.echo(f"  warning: {w}")
     echo_summary(g)
+
+
+def stages_done(result: pipeline.BuildResult) -> str:
+    """The stages a build ran, those up to date and its time, for `build` and `gcode` alike
+    (gcode said only `(0.01 s)`: an edit that changed nothing for the G-code and one that did
+    read the same until the time gave it away)."""
+    done = ", ".join(result.ran) or "nothing"
+    return (done + (f" (up to date: {', '.join(result.skipped)})" if result.skipped else "")
+            + f" in {result.report['timings_s']['total']:.2f} s")
 
 
 def echo_summary(g: dict, warnings: bool = True) -> None:
