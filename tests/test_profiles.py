@@ -101,6 +101,22 @@ def test_profiles_command_lists_every_profile():
         in table.output
 
 
+def test_the_table_never_breaks_a_profile_name_or_a_work_area(monkeypatch: pytest.MonkeyPatch):
+    """On an 80-column terminal (or a pipe, which rich takes as 80) the table folded
+    `marlin-printer` into `marlin-prin` over `ter`, and the work areas likewise: the name a
+    user copies into --profile was not on any one line."""
+    from stiacciato.cli import main
+
+    monkeypatch.setenv("COLUMNS", "80")
+    table = CliRunner().invoke(main, ["profiles"])
+    assert table.exit_code == 0, table.output
+    cells = [[c.strip() for c in line.split("│")[1:4]] for line in table.output.splitlines()
+             if line.startswith("│ ") and not line.startswith("│  ")]
+    assert [c[0] for c in cells] == sorted(SHIPPED)
+    assert ["marlin-printer", "fdm", "235 x 235 x 250"] in cells
+    assert max(len(line) for line in table.output.splitlines()) <= 80
+
+
 def test_a_job_s_profile_path_is_the_job_folder_s_and_an_option_s_the_working_folder_s(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     """What a job builds with must not depend on where it is built from."""

@@ -41,8 +41,8 @@ def command(plain: bool) -> None:
     from rich.table import Table
 
     table = Table(title="machine profiles (src/stiacciato/profiles.d/*.toml)")
-    for h in head[:-1]:
-        table.add_column(h, overflow="fold")
+    for h in head[:-1]:   # a name and an area are never broken: `marlin-prin` / `ter` at 80
+        table.add_column(h, overflow="fold", no_wrap=h in ("profile", "work area mm"))
     for row in rows:
         table.add_row(*row[:-1])
     console = Console()
