@@ -104,6 +104,23 @@ def test_lowercase_line_numbers_are_g_code(tmp_path):
     assert info.exit_code == 0, info.output
 
 
+def test_a_printer_profile_without_a_serial_table_speaks_marlin(tmp_path):
+    """prusa-mk4 (the default profile) and ender-3 have no [serial] table: `send --profile
+    prusa-mk4` on a real port asked for --protocol, and `build --send`, which has no
+    --protocol, built the print and then could not send it at all. A printer speaks Marlin."""
+    gc = write(tmp_path, printer_lines(50), "p.gcode")
+    for profile in ("prusa-mk4", "ender-3"):
+        r = _run(str(gc), "--port", "/dev/nonexistent-tty", "--profile", profile, "-q")
+        assert r.exit_code == 2, r.output
+        assert r.output.startswith("stiacciato: error: cannot open port /dev/nonexistent-tty"), \
+            r.output     # past the protocol: what is left is the missing port
+    nc = write(tmp_path, cnc_lines(20))       # and as a printer's program is judged
+    r = _run(str(nc), "--port", "/dev/nonexistent-tty", "--profile", "prusa-mk4", "-q")
+    assert r.exit_code == 2 and "this is CNC G-code, which a 3D printer must not run" in r.output
+    r = _run(str(gc), "--port", "/dev/nonexistent-tty", "--profile", "polyjet", "-q")
+    assert r.exit_code == 2 and "export only: there is no machine to send to" in r.output
+
+
 def test_refusals_are_one_line_exit_2(tmp_path):
     nc = write(tmp_path, cnc_lines(20))
     report = tmp_path / "report.json"        # the wrong file of out/: an 'e62' is no E word

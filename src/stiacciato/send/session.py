@@ -63,6 +63,7 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
     cnc = prof.cnc if prof is not None else None
     protocol = pick_protocol(protocol, prof, port)
     if protocol is None:
+        check_machine(prof, None, port)        # an export-only profile is refused as such
         raise StiacciatoError("which protocol? give --protocol grbl|marlin or a --profile with a "
                               "[serial] table")
     protocol = protocol.lower()
@@ -239,12 +240,17 @@ def _rehome(why: str, jpath: Path | None) -> StiacciatoError:
 
 
 def pick_protocol(protocol: str | None, prof: _profiles.Profile | None, port: str) -> str | None:
-    """The protocol to speak: as given, else the profile's [serial], else a sim:// port's kind
-    (None if none says)."""
+    """The protocol to speak: as given, else the profile's [serial], else a sim:// port's kind,
+    else the profile's kind's (a printer speaks Marlin, a mill GRBL, as check_machine holds it
+    to; None if none says). Without the last, a printer profile with no [serial] table
+    (prusa-mk4, the default, and ender-3) asked for --protocol on a real port, which
+    `build --send` does not have."""
     if protocol is None and prof is not None and prof.serial is not None:
         protocol = prof.serial.protocol
     if protocol is None and port.startswith("sim://"):
         protocol = parse_sim(port)[0]
+    if protocol is None and prof is not None:
+        protocol = _profiles.KIND_PROTOCOL.get(prof.kind)
     return protocol
 
 
