@@ -7,7 +7,10 @@ from pathlib import Path
 
 import pytest
 
+from click.testing import CliRunner
+
 from stiacciato.cli import main
+from conftest import shared_or_skip
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -50,3 +53,18 @@ def test_the_layout_tells_every_gcode_py_apart():
     words = {2: "Two", 3: "Three", 4: "Four"}
     assert m.group(1) == words.get(len(found)), (m.group(1), found)
     assert [f for f in found if f"`{f}`" not in m.group(2)] == []
+
+
+def test_both_readmes_give_the_detectors_answer_on_masolino():
+    """jobs/README.md said `stiacciato vp` finds (1161.4, 434.5) on the bare Masolino, the README's
+    table (1161.9, 433.0); the command prints the table's."""
+    image = shared_or_skip("paintings", "masolino-healing-of-the-cripple.jpg")
+    r = CliRunner().invoke(main, ["vp", str(image)])
+    assert r.exit_code == 0, r.output
+    found = re.match(r"V = \((\S+), (\S+)\)", r.output).groups()
+    jobs = " ".join((README.parent / "jobs" / "README.md").read_text(encoding="utf-8").split())
+    said = re.search(r"`stiacciato vp` on the bare image finds \((\S+), (\S+)\)\.", jobs)
+    assert said and said.groups() == found
+    table = re.search(r"^\| Masolino \| \((\S+), (\S+)\),", README.read_text(encoding="utf-8"),
+                      re.M)
+    assert table and table.groups() == found
