@@ -167,8 +167,8 @@ def _morph(src: np.ndarray, rg: Rings, dilate: bool,
                 _spans(where[r0:r1].any(axis=0), 0, 8 * w)
             for s, e in spans:      # each span with its halo: exact on [s, e)
                 lo, hi = max(s - w, 0), min(e + w, ncols)
-                acc = _rings(part[:, lo:hi], rg, True)
-                out[r0:r1, s:e] = acc[r0 - a: r1 - a, s - lo: e - lo]
+                acc = _rings(part[:, lo:hi], rg, True, r0 - a, r1 - a)
+                out[r0:r1, s:e] = acc[:, s - lo: e - lo]
             continue
         # a sweep's tips are sparse (scan lines; rest passes beside walls): farther than w
         # from every visited pixel it leaves BIG, so erode only round them
@@ -177,25 +177,29 @@ def _morph(src: np.ndarray, rg: Rings, dilate: bool,
         if not spans:
             continue
         acc = _rings(part[:, spans[0][0]:spans[0][1]] if len(spans) == 1 else
-                     np.concatenate([part[:, s:e] for s, e in spans], axis=1), rg, False)
+                     np.concatenate([part[:, s:e] for s, e in spans], axis=1), rg, False,
+                     r0 - a, r1 - a)
         k = 0
         for s, e in spans:          # the spans side by side in acc, back to their columns
-            out[r0:r1, s:e] = acc[r0 - a: r1 - a, k: k + e - s]
+            out[r0:r1, s:e] = acc[:, k: k + e - s]
             k += e - s
     return out
 
 
-def _rings(part: np.ndarray, rg: Rings, dilate: bool) -> np.ndarray:
-    """One band: each ring a flat dilation (erosion) of `part`, less (plus) its height."""
+def _rings(part: np.ndarray, rg: Rings, dilate: bool, top: int, bottom: int) -> np.ndarray:
+    """One band: each ring a flat dilation (erosion) of `part`, less (plus) its height; rows
+    [top, bottom) only (the rest is the band's halo, which its caller drops: the heights and
+    the running max are not spent on it)."""
     acc: np.ndarray | None = None
     for kernel, h in zip(rg.kernels, rg.heights):
         if dilate:
-            d = cv2.dilate(part, kernel, borderType=cv2.BORDER_REPLICATE)
+            d = cv2.dilate(part, kernel, borderType=cv2.BORDER_REPLICATE)[top:bottom]
             if h:
                 cv2.subtract(d, h, dst=d)
             acc = d if acc is None else cv2.max(acc, d, dst=acc)
         else:
-            d = cv2.erode(part, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=float(BIG))
+            d = cv2.erode(part, kernel, borderType=cv2.BORDER_CONSTANT,
+                          borderValue=float(BIG))[top:bottom]
             if h:
                 cv2.add(d, h, dst=d)
             acc = d if acc is None else cv2.min(acc, d, dst=acc)
