@@ -9,9 +9,23 @@ import numpy as np
 import pytest
 
 from stiacciato.fab import tools
-from stiacciato.fab.tools import BIG, Rings, rings
+from stiacciato.fab.tools import BIG, Rings, padded, rings, tip_footprint
 from fab_helpers import tool
 
+
+
+def old_tips(surface, tool, mm_per_px, rows, cols, shift, chunk):
+    """`tools._tips` before: a gather, a subtraction and a max per footprint offset (the
+    footprint and the padding, `tip_footprint` and `padded`, are unchanged)."""
+    w, offs_y, offs_x, _, heights = tip_footprint(tool, mm_per_px, shift)
+    flat, width, rows, cols = padded(surface, w, rows, cols)
+    out = np.full(len(rows), -np.inf, dtype=np.float32)
+    for lo in range(0, len(rows), chunk):
+        base = rows[lo: lo + chunk] * width + cols[lo: lo + chunk]
+        acc = out[lo: lo + chunk]
+        for oy, ox, h in zip(offs_y, offs_x, heights):
+            np.maximum(acc, flat[base + (oy * width + ox)] - h, out=acc)
+    return out
 
 
 def old_morph(src, rg: Rings, dilate, where=None):
@@ -59,6 +73,24 @@ KINDS = ("random", "ties", "flat", "walls")
 # (shape, diameter, mm per pixel): a radius of whole pixels, fractional ones, a V and a flat
 TOOLS = [("ball", 3.0, 0.1), ("ball", 3.0, 460 / 6842), ("ball", 1.0, 0.1), ("ball", 2.0, 0.13),
          ("v", 2.0, 0.1), ("flat", 2.0, 0.1)]
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("shape,d,mm", TOOLS)
+@pytest.mark.parametrize("shift", [0.0, 0.5])
+def test_tips_are_the_per_offset_gathers(kind, shape, d, mm, shift):
+    rng = np.random.default_rng(hash((kind, shape, d, shift)) % 2**32)
+    t = tool(shape, d, angle=90.0) if shape == "v" else tool(shape, d)
+    z = surface(kind, (57, 83), rng)
+    n = 700
+    rr, cc = rng.integers(0, 57, n), rng.integers(0, 82, n)
+    rr[:8] = [0, 0, 56, 56, 0, 28, 56, 28]          # the corners and edges: padding read
+    cc[:8] = [0, 81, 0, 81, 40, 0, 40, 81]
+    for chunk in (16384, 97):                       # one chunk, and a ragged last chunk
+        want = old_tips(z, t, mm, rr, cc, shift, chunk)
+        got = tools._tips(z, t, mm, rr, cc, shift, chunk)
+        assert got.dtype == want.dtype and np.array_equal(got, want)
+    assert len(tools._tips(z, t, mm, rr[:0], cc[:0], shift, 16384)) == 0
 
 
 @pytest.mark.parametrize("kind", KINDS)

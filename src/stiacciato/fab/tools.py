@@ -87,27 +87,58 @@ def tip_at(surface: np.ndarray, tool: Tool, mm_per_px: float, rows: np.ndarray,
     return _tips(surface, tool, mm_per_px, rows, cols, 0.0, chunk)
 
 
-def _tips(surface: np.ndarray, tool: Tool, mm_per_px: float, rows: np.ndarray,
-          cols: np.ndarray, shift: float, chunk: int) -> np.ndarray:
-    """Lowest safe tips at (row, col + shift): a gather per footprint offset."""
+def tip_footprint(tool: Tool, mm_per_px: float, shift: float
+                  ) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The footprint round (row, col + shift): its half-width w in pixels, each offset's row
+    and column, its squared distance (pixels) and its height (float32), row by row."""
     radius_px = tool.diameter_mm / 2.0 / mm_per_px
     w = int(math.floor(radius_px + 0.5 + 1e-9))
     dy, dx = np.mgrid[-w: w + 1, -w: w + 2]
     r2 = dy * dy + (dx - shift) ** 2
     inside = r2 <= radius_px * radius_px + 1e-9
-    offs_y, offs_x = dy[inside], dx[inside]
     heights = profile_mm(tool, np.sqrt(r2[inside]) * mm_per_px).astype(np.float32)
+    return w, dy[inside], dx[inside], r2[inside], heights
+
+
+def padded(surface: np.ndarray, w: int, rows: np.ndarray, cols: np.ndarray
+           ) -> tuple[np.ndarray, int, np.ndarray, np.ndarray]:
+    """The surface padded by w + 1 (its edges repeated) and flattened, its row length, and
+    the points' rows and columns in it."""
     s = np.pad(np.asarray(surface, dtype=np.float32), w + 1, mode="edge")
-    rows = np.asarray(rows, dtype=np.int64) + w + 1
-    cols = np.asarray(cols, dtype=np.int64) + w + 1
+    return (s.ravel(), s.shape[1], np.asarray(rows, dtype=np.int64) + w + 1,
+            np.asarray(cols, dtype=np.int64) + w + 1)
+
+
+def _tips(surface: np.ndarray, tool: Tool, mm_per_px: float, rows: np.ndarray,
+          cols: np.ndarray, shift: float, chunk: int) -> np.ndarray:
+    """Lowest safe tips at (row, col + shift): a gather per footprint offset.
+
+    Offsets at the same distance share a height, so each such group takes its max first and
+    its height off once (exact: rounding s - h is monotone in s); each gather reads a view of
+    the padded surface shifted by its offset into a buffer, with no index arithmetic and no
+    temporaries (the rest levels' mid-points and links spent 12 s here on the 24 MP
+    Masolino relief)."""
+    w, offs_y, offs_x, r2, heights = tip_footprint(tool, mm_per_px, shift)
+    flat, width, rows, cols = padded(surface, w, rows, cols)
     out = np.full(len(rows), -np.inf, dtype=np.float32)
-    width = s.shape[1]
-    flat = s.ravel()
+    offs = offs_y * width + offs_x
+    first = int(offs.min())
+    _, group = np.unique(r2, return_inverse=True)
+    by_height = [(offs[k] - first, heights[k[0]]) for k in
+                 (np.flatnonzero(group == g) for g in range(int(group.max()) + 1))]
+    val = np.empty(min(chunk, len(rows)), dtype=np.float32)
+    tmp = np.empty_like(val)
     for lo in range(0, len(rows), chunk):
-        base = rows[lo: lo + chunk] * width + cols[lo: lo + chunk]
+        base = rows[lo: lo + chunk] * width + cols[lo: lo + chunk] + first
         acc = out[lo: lo + chunk]
-        for oy, ox, h in zip(offs_y, offs_x, heights):
-            np.maximum(acc, flat[base + (oy * width + ox)] - h, out=acc)
+        v, t = val[: len(acc)], tmp[: len(acc)]
+        for shifted, h in by_height:
+            np.take(flat[shifted[0]:], base, out=v, mode="clip")
+            for o in shifted[1:]:
+                np.take(flat[o:], base, out=t, mode="clip")
+                np.maximum(v, t, out=v)
+            np.subtract(v, h, out=v)
+            np.maximum(acc, v, out=acc)
     return out
 
 
