@@ -8,8 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from stiacciato.fab import tools
-from stiacciato.fab.tools import BIG, Rings, padded, rings, tip_footprint
+from stiacciato.fab import toolpath, tools
+from stiacciato.fab.tools import BIG, Rings, padded, profile_mm, rings, tip_footprint
 from fab_helpers import tool
 
 
@@ -54,6 +54,22 @@ def old_rings(part, rg, dilate):
                 cv2.add(d, h, dst=d)
             acc = d if acc is None else cv2.min(acc, d, dst=acc)
     return acc
+
+
+def old_line_sweep(at, off, tool, mm_per_px):
+    """`toolpath._line_sweep` before: at + rise summed afresh for each side."""
+    radius_px = tool.diameter_mm / 2.0 / mm_per_px
+    out = np.full(at.shape, np.inf, dtype=np.float32)
+    if off > radius_px:
+        return out
+    n = at.shape[1]
+    span = int(np.floor(np.sqrt(max(radius_px * radius_px - off * off, 0.0)) + 1e-9))
+    for dx in range(0, min(span, n - 1) + 1):
+        rise = np.float32(profile_mm(tool, np.hypot(off, dx) * mm_per_px))
+        np.minimum(out[:, dx:], at[:, : n - dx] + rise, out=out[:, dx:])
+        if dx:
+            np.minimum(out[:, : n - dx], at[:, dx:] + rise, out=out[:, : n - dx])
+    return out
 
 
 def surface(kind: str, shape, rng) -> np.ndarray:
@@ -114,3 +130,21 @@ def test_ball_morphology_is_the_old_rings_over_the_halo(kind, shape, d, mm):
         assert np.array_equal(tools._morph(tips, rg, False), old_morph(tips, rg, False))
         assert np.array_equal(tools._morph(np.full(shp, BIG, np.float32), rg, False),
                               np.full(shp, BIG, np.float32))
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("d,mm", [(3.0, 0.1), (3.0, 460 / 6842), (1.0, 0.13)])
+def test_line_sweep_is_the_old_one(kind, d, mm):
+    rng = np.random.default_rng(hash((kind, d, mm)) % 2**32)
+    t = tool("ball", d)
+    for cols in (300, 7):                           # wider than the tool, and narrower
+        at = surface(kind, (9, cols), rng)
+        at[rng.random(at.shape) < 0.3] = np.inf     # where the level did not cut
+        patch = np.full(at.shape, np.inf, np.float32)   # a few walls' feet inside the box
+        patch[3:5, cols // 2: cols // 2 + 3] = at[3:5, cols // 2: cols // 2 + 3]
+        patch[6, -1] = -2.0                         # and the last column
+        for a in (at, patch, np.full(at.shape, np.inf, np.float32)):
+            for off in (0, 1, 3, int(d / 2 / mm), int(d / 2 / mm) + 1):
+                want = old_line_sweep(a, off, t, mm)
+                got = toolpath._line_sweep(a, off, t, mm)
+                assert got.dtype == want.dtype and np.array_equal(got, want)

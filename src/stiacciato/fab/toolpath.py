@@ -453,17 +453,29 @@ def _line_sweep(at: np.ndarray, off: int, tool: Tool, mm_per_px: float) -> np.nd
     height the tool leaves `off` pixels beside the line: min over dx of at[c + dx] + p(o, dx).
     Only the line's own positions count, so this is an upper bound of the stock there."""
     radius_px = tool.diameter_mm / 2.0 / mm_per_px
-    out = np.full(at.shape, np.inf, dtype=np.float32)
+    full = np.full(at.shape, np.inf, dtype=np.float32)
     if off > radius_px:
-        return out
-    n = at.shape[1]
+        return full
     span = int(np.floor(np.sqrt(max(radius_px * radius_px - off * off, 0.0)) + 1e-9))
+    # only the box round where the tool went, `span` columns wider, can be below inf: outside
+    # it every position within reach is inf, and inside it those left out are (a deep level
+    # cuts a few walls' feet, not the whole box)
+    went = at < np.inf
+    lines, cols = np.flatnonzero(went.any(axis=1)), np.flatnonzero(went.any(axis=0))
+    if not len(lines):
+        return full
+    ra, rb = int(lines[0]), int(lines[-1]) + 1
+    ca, cb = max(int(cols[0]) - span, 0), min(int(cols[-1]) + span + 1, at.shape[1])
+    at, out = at[ra:rb, ca:cb], full[ra:rb, ca:cb]
+    n = at.shape[1]
+    raised = np.empty_like(at)       # at + rise once, read shifted either way (the same sums)
     for dx in range(0, min(span, n - 1) + 1):
         rise = np.float32(profile_mm(tool, np.hypot(off, dx) * mm_per_px))
-        np.minimum(out[:, dx:], at[:, : n - dx] + rise, out=out[:, dx:])
+        np.add(at, rise, out=raised)
+        np.minimum(out[:, dx:], raised[:, : n - dx], out=out[:, dx:])
         if dx:
-            np.minimum(out[:, : n - dx], at[:, dx:] + rise, out=out[:, : n - dx])
-    return out
+            np.minimum(out[:, : n - dx], raised[:, dx:], out=out[:, : n - dx])
+    return full
 
 
 def _nearest_first(runs: list[np.ndarray]) -> list[np.ndarray]:
