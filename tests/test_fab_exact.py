@@ -148,3 +148,35 @@ def test_line_sweep_is_the_old_one(kind, d, mm):
                 want = old_line_sweep(a, off, t, mm)
                 got = toolpath._line_sweep(a, off, t, mm)
                 assert got.dtype == want.dtype and np.array_equal(got, want)
+
+
+def old_flat_morph(src, disk, dilate):
+    """`tools._flat_morph` before: the disk as rectangles, each an OpenCV dilation (erosion)
+    of the whole image."""
+    acc = None
+    for h, s in tools.disk_rects(disk):
+        kernel = np.ones((2 * h + 1, 2 * s + 1), np.uint8)
+        if dilate:
+            d = cv2.dilate(src, kernel, borderType=cv2.BORDER_REPLICATE)
+            acc = d if acc is None else cv2.max(acc, d, dst=acc)
+        else:
+            d = cv2.erode(src, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=float(BIG))
+            acc = d if acc is None else cv2.min(acc, d, dst=acc)
+    return acc
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("d,mm", [(6.0, 460 / 6842), (6.0, 0.1), (2.0, 0.1), (1.0, 0.13)])
+def test_flat_morphology_is_the_old_rectangles(kind, d, mm):
+    rng = np.random.default_rng(hash((kind, d, mm)) % 2**32)
+    disk = rings(tool("flat", d), mm).kernels[0]
+    # taller than two bands (seams), a short one, one thinner than the disk
+    for shp in ((2 * tools.FLAT_BAND_ROWS + 41, 131), (23, 260), (6, 11)):
+        z = surface(kind, shp, rng)
+        assert np.array_equal(tools._flat_morph(z, disk, True), old_flat_morph(z, disk, True))
+        tips = np.full(shp, BIG, np.float32)       # a roughing sweep's sparse tips
+        tips[::9] = z[::9]
+        tips[rng.random(shp) < 0.01] = -1.5
+        tips[-1, -1] = -2.0
+        assert np.array_equal(tools._flat_morph(tips, disk, False),
+                              old_flat_morph(tips, disk, False))

@@ -155,21 +155,45 @@ def disk_rects(disk: np.ndarray) -> list[tuple[int, int]]:
     return [(int(dist[span >= s].max()), int(s)) for s in sorted(set(span.tolist())) if s >= 0]
 
 
+FLAT_BAND_ROWS = 128   # a flat tool's bands: its halo is two radii of rows (88 for 6 mm)
+
+
 def _flat_morph(src: np.ndarray, disk: np.ndarray, dilate: bool) -> np.ndarray:
-    """A flat tool's disk as rectangles over the whole image: OpenCV runs a rectangle
-    separably, so a 6 mm end mill at 0.067 mm a pixel (6,269 offsets) costs 26 rectangles,
-    5x faster than the disk kernel on a 24 MP relief, with the same result to the bit."""
-    acc: np.ndarray | None = None
-    for h, s in disk_rects(disk):
-        kernel = np.ones((2 * h + 1, 2 * s + 1), np.uint8)
-        if dilate:
-            d = cv2.dilate(src, kernel, borderType=cv2.BORDER_REPLICATE)
-            acc = d if acc is None else cv2.max(acc, d, dst=acc)
-        else:
-            d = cv2.erode(src, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=float(BIG))
-            acc = d if acc is None else cv2.min(acc, d, dst=acc)
-    assert acc is not None
-    return acc
+    """A flat tool's disk, row by row: each disk row dy spans |dx| <= a(dy), so the max (min)
+    over it is the row-window max of half-width a(dy) read dy rows away. The windows grow one
+    column a side at a time (two ops each) and every disk row adds one op, band by band: about
+    4 w ops a pixel, where the disk as rectangles (`disk_rects`, 26 of them for a 6 mm end
+    mill at 0.067 mm a pixel) ran each separably at 2 h + 2 s + 2. The image is padded as
+    OpenCV's borders are (edges repeated for a dilation, BIG round an erosion), so every
+    output reads the same pixels as the disk kernel did: the same value, to the bit."""
+    w = disk.shape[0] // 2
+    half = ((disk.sum(axis=1).astype(int) - 1) // 2).tolist()   # a(dy), row i = dy + w
+    rows, cols = src.shape
+    op = np.maximum if dilate else np.minimum
+    pad = np.pad(src, w, mode="edge") if dilate else \
+        np.pad(src, w, mode="constant", constant_values=BIG)
+    at: dict[int, list[int]] = {}
+    for i, a in enumerate(half):
+        if a >= 0:
+            at.setdefault(a, []).append(i)
+    out = np.empty_like(src)
+    for r0 in range(0, rows, FLAT_BAND_ROWS):
+        r1 = min(rows, r0 + FLAT_BAND_ROWS)
+        part = pad[r0: r1 + 2 * w]          # the band's rows with w rows of halo each side
+        win = part[:, w: w + cols].copy()   # the row-window of half-width 0
+        acc = out[r0:r1]
+        first = True
+        for a in range(max(at) + 1):
+            if a:
+                op(win, part[:, w - a: w - a + cols], out=win)
+                op(win, part[:, w + a: w + a + cols], out=win)
+            for i in at.get(a, ()):         # band row k reads window row k + i (dy = i - w)
+                if first:
+                    acc[...] = win[i: i + r1 - r0]
+                    first = False
+                else:
+                    op(acc, win[i: i + r1 - r0], out=acc)
+    return out
 
 
 def _morph(src: np.ndarray, rg: Rings, dilate: bool,
@@ -182,7 +206,7 @@ def _morph(src: np.ndarray, rg: Rings, dilate: bool,
     24 MP Masolino relief the rest levels visit a few per mille of the pixels). A dilation
     given `where` computes only the bands and column spans holding a pixel of it (each span
     read with w halo columns, so exact there) and leaves src elsewhere. A flat tool (one ring,
-    p = 0) goes by rectangles instead (`_flat_morph`).
+    p = 0) goes row by row instead (`_flat_morph`).
     """
     if rg.heights == (0.0,):
         return _flat_morph(src, rg.kernels[0], dilate)
