@@ -101,7 +101,7 @@ def test_unknown_top_level_key(tmp_path):
 def test_missing_image(tmp_path):
     root = job(tmp_path, BASE)
     (root / "painting.png").unlink()
-    refuse(root, "painting.png", "not found")
+    refuse(root, "image not found: the painting that job.toml's `image` key names")
 
 
 def test_corrupt_image(tmp_path):

@@ -243,11 +243,12 @@ def read_text(path: str | Path, *, missing: str = "file not found", kind: str = 
 UPRIGHT = cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR
 
 
-def read_image(path: str | Path, *, flags: int = UPRIGHT) -> np.ndarray:
+def read_image(path: str | Path, *, flags: int = UPRIGHT, missing: str = "file not found"
+               ) -> np.ndarray:
     """Read an image at its own bit depth, as viewers show it; a missing or unreadable file is a
-    user error."""
+    user error (`missing` says which file it was meant to be, and where it is named)."""
     path = Path(path)
-    data = np.frombuffer(read_bytes(path, what="an image"), dtype=np.uint8)
+    data = np.frombuffer(read_bytes(path, what="an image", missing=missing), dtype=np.uint8)
     try:
         with _c_stderr() as said:
             image = cv2.imdecode(data, flags) if data.size else None

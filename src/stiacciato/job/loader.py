@@ -18,6 +18,10 @@ NO_REGIONS = ("has no regions yet: draw them in LabelMe (polygons, rectangles or
               "each labelled)")
 
 
+# a bare "file not found" left the reader guessing which file it was meant to be
+IMAGE_MISSING = "image not found: the painting that job.toml's `image` key names"
+
+
 def resolve_root(job_dir: str | Path) -> Path:
     """The job folder named by a folder or its job.toml, absolute."""
     root = Path(job_dir)
@@ -31,7 +35,7 @@ def resolve_root(job_dir: str | Path) -> Path:
 def load(job_dir: str | Path) -> Job:
     root = resolve_root(job_dir)
     cfg = config_mod.read(root / "job.toml")
-    image = read_image(cfg.image)
+    image = read_image(cfg.image, missing=IMAGE_MISSING)
     if image.dtype not in (np.uint8, np.uint16):
         raise StiacciatoError(f"image must be 8 or 16 bit, not {image.dtype}", file=cfg.image)
     height, width = image.shape[:2]
