@@ -84,6 +84,19 @@ def test_a_perspective_line_point_far_beyond_any_picture(tmp_path):
     assert run("check", ok).exit_code == 0
 
 
+def test_a_perspective_line_refusal_names_the_end_point_that_is_wrong(tmp_path):
+    """lines[1][1] = [400] read as "'perspective.lines[1]' must be a point", pointing at the
+    whole line (which is a list of two) rather than its second end."""
+    toml = BASE.replace("vanishing_point = [300, 100]",
+                        "lines = [[[0, 250], [200, 150]], [[599, 249.5], [400]]]")
+    root = job(tmp_path, toml)
+    refused(run("check", root), "job.toml: 'perspective.lines[1][1]' must be a point [x, y], "
+            "not [400]")
+    toml = BASE.replace("vanishing_point = [300, 100]",
+                        "lines = [[['a', 250], [200, 150]], [[599, 249.5], [400, 150]]]")
+    refused(run("check", job(tmp_path, toml, name="j2")), "'perspective.lines[0][0]' must be")
+
+
 def test_a_region_outside_the_picture(tmp_path):
     shapes = [poly("box", [[700, 300], [760, 350]], "rectangle")]
     root = job(tmp_path, BASE + '[regions.box]\ntype = "frontal"\nheight = 0.5\n', shapes)
