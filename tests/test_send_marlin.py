@@ -180,10 +180,14 @@ def test_printer_resume_needs_the_flag_and_never_homes(tmp_path):
     emu = marlin(faults=Faults(vanish_after=500))
     res, stop = run(emu, path, "marlin")
     assert stop is not None
+    c = jr.read(path.with_name("p.gcode.journal")).complete
+    # the stop line says how, as GRBL's does (it said only the journal's name)
+    assert str(stop).endswith(f"lines up to {c} are complete; journal p.gcode.journal, resume "
+                              "with --resume --i-know-printer-resume (risky: the nozzle stood "
+                              f"on the print; it goes on after line {c})"), str(stop)
     with pytest.raises(StiacciatoError, match="i-know-printer-resume"):
         send_file(path, "sim://marlin", "marlin", resume=True,
                   journal=path.with_name("p.gcode.journal"))
-    c = jr.read(path.with_name("p.gcode.journal")).complete
     # a board that resets when the port opens has lost its position: refused, nothing sent
     emu_reset = marlin()
     with pytest.raises(StiacciatoError, match="printer restarted when the port opened"):
@@ -398,6 +402,8 @@ def test_a_print_stopped_in_its_header_is_sent_again_from_the_start(tmp_path):
     assert stop is not None
     complete = jr.read(path.with_name("p.gcode.journal")).complete
     assert 0 < complete < 40                              # in the header
+    assert str(stop).endswith(f"journal p.gcode.journal, resume with --resume (nothing had been "
+                              f"printed by line {complete}: it starts from the beginning)")
     emu = marlin()                                        # resets on open, as most boards do
     res, stop = run(emu, path, "marlin", resume=True)
     assert stop is None, stop
@@ -506,6 +512,8 @@ def test_a_print_whose_printer_restarted_mid_job_is_never_resumed(tmp_path):
     path = write(tmp_path, lines, "p.gcode")
     res, stop = run(marlin(faults=Faults(reset_after=250)), path, "marlin")
     assert stop is not None and "'start' received" in str(stop)
+    assert str(stop).endswith("journal p.gcode.journal, this print cannot be resumed (the "
+                              "printer lost its position)"), str(stop)
     assert jr.read(path.with_name("p.gcode.journal")).position_lost
     again = marlin(reset_on_open=False)
     with pytest.raises(StiacciatoError, match=r"restarted \(in the middle of the print.*lost "

@@ -32,6 +32,7 @@ from .common import (Cancel, Eta, PauseFn, Progress, ProgressFn, SendResult, Sen
 from .gcode import GcodeFile, Line, is_long, marlin_frame
 from .journal import Journal
 from .link import Link, LinkLost
+from .resume import nothing_cut
 
 HISTORY = 200                  # lines kept for resend requests (the brief asks for >= 100)
 MAX_SAME_RESEND = 10           # identical resend requests before giving up
@@ -640,10 +641,25 @@ class MarlinStreamer(Streamer):
                      stop.reason, stop.line, notes)
         where = f"lines up to {self._complete} are complete"
         if self.journal and self.journal.failed is None:
-            where += f"; journal {self.journal.path.name}"
+            where += f"; journal {self.journal.path.name}, {self._resume_hint(stop.kind)}"
         text = "; ".join([stop.reason] + notes + [where])
         raise SendStopped(text, self.result(False, stop.reason), file=self.program.path,
                           line=stop.line, cancelled=stop.kind == "cancel") from None
+
+    def _resume_hint(self, kind: str) -> str:
+        """How this stop resumes, as `send_file` will judge the journal: a stop in the header
+        is sent again as it is; a restart or kill past it has lost the position for good;
+        anything else takes the explicit printer flag. (The stop line said none of it, where
+        GRBL's says "resume with --resume".)"""
+        done = self._complete
+        if done > 0 and nothing_cut(self.program, done):
+            return (f"resume with --resume (nothing had been printed by line {done}: it starts "
+                    "from the beginning)")
+        if done > 0 and kind in _LOST_BY:
+            return "this print cannot be resumed (the printer lost its position)"
+        return ("resume with --resume --i-know-printer-resume (risky: the nozzle stood on the "
+                "print; " + (f"it goes on after line {done})" if done
+                             else "it starts from the beginning)"))
 
     def _cancel_sequence(self) -> str:
         """Ctrl-C on a printer: break any heating wait, quick-stop, heaters and fan off."""
