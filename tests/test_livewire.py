@@ -249,3 +249,38 @@ def test_a_seed_clicked_off_the_edge_leaves_no_spur():
                      [3, 0], [4, 0], [5, 0], [5, 5], [0, 5]])
     assert livewire._drop_spurs(hair).tolist() == [[0, 0], [1, 0], [2, 0], [3, 0], [4, 0],
                                                    [5, 0], [5, 5], [0, 5]]
+
+
+def test_a_seed_far_outside_the_picture_is_warned_of_and_still_put_on_the_edge(tmp_path: Path):
+    """A seed typed 300 px past the right edge was moved onto it without a word; one a few
+    pixels out (a figure cut by the frame) is said nothing of."""
+    from stiacciato import pipeline
+    from stiacciato.job import load
+
+    from conftest import write_job
+
+    seeds = [[200, 200], [260, 150], [900, 220], [260, 260]]
+    near = [[200, 200], [260, 150], [610, 220], [260, 260]]            # 11 px out: the frame
+    floor = {"label": "floor", "shape_type": "polygon", "flags": {},
+             "points": [[0, 101], [599, 101], [599, 399], [0, 399]]}
+    toml = ('image = "painting.png"\n[segmentation]\nlabelme = "regions.json"\n[perspective]\n'
+            'vanishing_point = [300, 100]\n[regions.floor]\nmain = true\n'
+            '[regions.lion]\ntype = "frontal"\nheight = 0.5\n')
+    shapes = [floor, {"label": "lion", "shape_type": "polygon", "flags": {"livewire": True},
+                      "points": seeds}]
+    root = write_job(tmp_path / "far", toml, shapes)
+    said = ("regions.json: shape 1 ('lion'): livewire seed 2 at (900, 220) lies 301 px outside "
+            "the 600x400 picture and was moved onto its edge: drawn on another image, or a "
+            "mistyped coordinate?")
+    assert load(root).warnings == (said,)
+    built = pipeline.build(root, until="heightmap")
+    assert said in pipeline.report_warnings(built.report)
+    # the contour is the one the seed put on the edge gives, as before
+    edge = [[200, 200], [260, 150], [599, 220], [260, 260]]
+    same = write_job(tmp_path / "edge", toml, [floor, {**shapes[1], "points": edge}])
+    assert load(same).warnings == ()
+    assert np.array_equal(np.load(built.out_dir / "heightmap.npy"),
+                          np.load(pipeline.build(same, until="heightmap").out_dir
+                                  / "heightmap.npy"))
+    assert load(write_job(tmp_path / "near", toml,
+                          [floor, {**shapes[1], "points": near}])).warnings == ()

@@ -720,3 +720,28 @@ def test_a_non_ascii_byte_in_a_cr_lines_file_is_named_by_its_line(tmp_path):
     f = tmp_path / "job.nc"
     f.write_bytes("G21\rG0 X1\rG0 X\u00e9\r".encode("latin-1"))
     refused(run("send", f, "--port", "sim://grbl", "-q"), f"{f}:3: G-code must be plain ASCII")
+
+
+def test_a_shape_wholly_outside_the_picture_is_warned_of_and_still_left_out(tmp_path):
+    """A rectangle pasted from another image's file, its label's other shape inside: it painted
+    nothing and nothing said so (a label with no shape inside is refused, above)."""
+    from stiacciato import pipeline
+
+    toml = BASE + '[regions.box]\ntype = "frontal"\nheight = 0.5\n'
+    inside = poly("box", [[100, 200], [150, 250]], "rectangle")
+    partly = poly("box", [[580, 300], [650, 350]], "rectangle")        # the frame cuts it: fine
+    root = job(tmp_path, toml, [inside, partly, poly("box", [[700, 300], [760, 350]],
+                                                     "rectangle")])
+    result = run("check", root)
+    assert result.exit_code == 0, result.output
+    said = ("warning: regions.json: shape 3 ('box') lies wholly outside the 600x400 picture "
+            "(x 700..760, y 300..350) and paints nothing; region 'box' is its other shapes")
+    assert said in result.output and result.output.count("lies wholly outside") == 1
+    built = pipeline.build(root, until="heightmap")
+    assert [w for w in pipeline.report_warnings(built.report) if "wholly outside" in w] == \
+        [said.removeprefix("warning: ") + ": drawn on another image, or a mistyped coordinate?"]
+    # the heightmap is the one without it, as before
+    plain = pipeline.build(job(tmp_path, toml, [inside, partly], name="plain"), until="heightmap")
+    g = np.load(built.out_dir / "heightmap.npy")
+    assert np.array_equal(g, np.load(plain.out_dir / "heightmap.npy"))
+    assert not [w for w in pipeline.report_warnings(plain.report) if "outside" in w]

@@ -27,6 +27,7 @@ class Shape:
     shape_type: str
     points: np.ndarray            # (n, 2) float64
     flags: dict[str, Any] = field(default_factory=dict)
+    index: int | None = None      # its place in the file's `shapes` list, as refusals count it
 
 
 @dataclass(frozen=True)
@@ -90,7 +91,7 @@ def parse(data: Any, path: Path) -> Annotation:
         if stype == "circle" and np.rint(np.hypot(*(pts[1] - pts[0]))) == 0:   # as rasterise rounds
             raise StiacciatoError(f"{where} ('{label}'): a circle whose rim point is its centre "
                                   "(radius 0): a click that slipped?", file=path)
-        shapes.append(Shape(label, stype, pts, dict(flags)))
+        shapes.append(Shape(label, stype, pts, dict(flags), i))
     size = None
     w, h = data.get("imageWidth"), data.get("imageHeight")
     if w is not None or h is not None:
@@ -122,6 +123,39 @@ def _points(v: Any, where: str, path: Path) -> np.ndarray:
         raise StiacciatoError(f"{where}: a point lies {np.abs(pts).max():.3g} px away, beyond "
                               f"±{MAX_COORD:.0e} px: not a position in the picture", file=path)
     return pts
+
+
+def _extent(s: Shape) -> tuple[int, int, int, int]:
+    """The pixel box (x0, y0, x1, y1) `rasterise` can paint the shape in: vertices rounded as
+    it rounds them, a circle's centre +- its rounded radius."""
+    pts = np.rint(s.points)
+    if s.shape_type == "circle":
+        r = float(np.rint(np.hypot(*(s.points[1] - s.points[0]))))
+        pts = np.array([pts[0] - r, pts[0] + r])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    return int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])
+
+
+def outside_warnings(shapes: tuple[Shape, ...], size: tuple[int, int], path: Path) -> list[str]:
+    """Shapes wholly outside the picture whose label has other shapes inside it: the spec paints
+    shapes into the image, so such a shape paints nothing and its region is its other shapes
+    (legal, and kept so), but one drawn nowhere near the picture is almost always a slip (a
+    shape pasted from another image's file, a mistyped coordinate). A label with no shape
+    inside is a refusal (no visible pixel) where the build reaches it, not a warning."""
+    width, height = size
+    out_of: dict[str, list[Shape]] = {}
+    inside: set[str] = set()
+    for s in shapes:
+        x0, y0, x1, y1 = _extent(s)
+        if x1 < 0 or y1 < 0 or x0 > width - 1 or y0 > height - 1:
+            out_of.setdefault(s.label, []).append(s)
+        else:
+            inside.add(s.label)
+    return [f"{path.name}: shape {s.index} ('{s.label}') lies wholly outside the {width}x"
+            f"{height} picture (x {x0}..{x1}, y {y0}..{y1}) and paints nothing; region "
+            f"'{s.label}' is its other shapes: drawn on another image, or a mistyped coordinate?"
+            for label, found in out_of.items() if label in inside
+            for s in found for x0, y0, x1, y1 in [_extent(s)]]
 
 
 def rasterise(shapes: tuple[Shape, ...], size: tuple[int, int]) -> tuple[np.ndarray, tuple[str, ...]]:

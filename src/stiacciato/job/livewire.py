@@ -229,6 +229,26 @@ def snap_shapes(image: np.ndarray, shapes: tuple[Any, ...], *, file: str | Path 
     return tuple(out), snapped
 
 
+def far_seeds(shapes: tuple[Any, ...], size: tuple[int, int], path: Path) -> list[str]:
+    """Livewire seeds more than PAD px outside the picture: `snap` moves every seed outside
+    onto the picture's edge (a figure cut by the frame), which a seed a few pixels out is; one
+    this far out is a slip, and its region's edge runs where it was not drawn."""
+    width, height = size
+    out = []
+    for s in shapes:
+        if s.flags.get("livewire") is not True or s.shape_type != "polygon":
+            continue
+        pts = np.asarray(s.points, dtype=np.float64).reshape(-1, 2)
+        beyond = np.maximum(np.maximum(-pts, pts - [width - 1, height - 1]), 0).max(axis=1)
+        for k in np.flatnonzero(beyond > PAD):
+            x, y = pts[k]
+            out.append(f"{path.name}: shape {s.index} ('{s.label}'): livewire seed {k} at "
+                       f"({x:g}, {y:g}) lies {beyond[k]:.0f} px outside the {width}x{height} "
+                       "picture and was moved onto its edge: drawn on another image, or a "
+                       "mistyped coordinate?")
+    return out
+
+
 def snapped_labelme(raw: dict[str, Any], snapped: dict[str, list[tuple[np.ndarray, np.ndarray]]],
                     *, image_path: str | None = None) -> dict[str, Any]:
     """The LabelMe document with each livewire polygon's seeds replaced by its snapped contour.

@@ -42,6 +42,7 @@ def load(job_dir: str | Path) -> Job:
     files = [cfg.path, cfg.image]
     lines = list(cfg.lines)
     annotations: dict = {}
+    warnings: list[str] = []
 
     if cfg.labelme is not None:
         ann = labelme.read(cfg.labelme)
@@ -53,7 +54,9 @@ def load(job_dir: str | Path) -> Job:
         if any(s.flags.get("livewire") for s in shapes):
             from . import livewire  # issue 7: seeds -> contours snapped to the painting's edges
 
+            warnings += livewire.far_seeds(shapes, (width, height), cfg.labelme)
             shapes, annotations["livewire"] = livewire.snap_shapes(image, shapes, file=cfg.labelme)
+        warnings += labelme.outside_warnings(shapes, (width, height), cfg.labelme)
         labels, names = labelme.rasterise(shapes, (width, height))
         if ann.lines and cfg.vanishing_point is not None:   # as lines and a point in job.toml
             raise StiacciatoError(f"holds {len(ann.lines)} 'vanishing' line(s) and job.toml gives "
@@ -77,7 +80,8 @@ def load(job_dir: str | Path) -> Job:
 
     regions = tuple(cfg.regions.get(n) or RegionSpec(label=n, declared=False) for n in names)
     return Job(root=root, config=cfg, image=image, labels=labels, names=names, regions=regions,
-               lines=tuple(lines), files=tuple(files), annotations=annotations)
+               lines=tuple(lines), files=tuple(files), annotations=annotations,
+               warnings=tuple(warnings))
 
 
 def _no_shape(cfg: JobConfig, label: str, names: tuple[str, ...]) -> StiacciatoError:

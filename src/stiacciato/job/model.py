@@ -61,3 +61,4 @@ class Job:
     lines: tuple[Segment, ...]                  # TOML lines, then LabelMe "vanishing" lines
     files: tuple[Path, ...]                     # every file the job read (for fingerprints)
     annotations: dict[str, Any] = field(default_factory=dict, compare=False)  # e.g. livewire
+    warnings: tuple[str, ...] = field(default=(), compare=False)   # the loader's, for the report

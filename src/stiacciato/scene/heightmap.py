@@ -165,7 +165,7 @@ def build(job: Job, vp: Point) -> Heightmap:
     report = {"vanishing_point": [vp[0], vp[1]], "regions": regions,
               "background_pixels": background,
               "image_size": [int(job.labels.shape[1]), int(job.labels.shape[0])],
-              "warnings": _flattened(planes_, clipped, job)
+              "warnings": list(job.warnings) + _flattened(planes_, clipped, job)
               + _far_contacts(job) + slivers.warnings(job.labels, job.names)}
     return Heightmap(g=g, labels=job.labels, planes=planes_, vanishing_point=vp, report=report)
 
