@@ -68,3 +68,40 @@ def test_both_readmes_give_the_detectors_answer_on_masolino():
     table = re.search(r"^\| Masolino \| \((\S+), (\S+)\),", README.read_text(encoding="utf-8"),
                       re.M)
     assert table and table.groups() == found
+
+
+def _section(title: str) -> str:
+    text = README.read_text(encoding="utf-8")
+    start = text.index(title)
+    return " ".join(text[start:text.index("\n#", start + len(title))].split())
+
+
+def test_the_init_section_says_an_existing_regions_json_is_kept(tmp_path):
+    """A first-time user who had begun annotating feared `init` would wipe regions.json: the
+    section said only that it never overwrites a job.toml. It keeps one, as it says now."""
+    import json
+
+    import cv2
+    import numpy as np
+
+    from stiacciato.scaffold import scaffold
+
+    assert "an existing `regions.json` in DIR (an annotation begun before) is kept" in \
+        _section("### `stiacciato init IMAGE DIR`")
+    cv2.imwrite(str(tmp_path / "p.png"), np.zeros((40, 60, 3), np.uint8))
+    (tmp_path / "job").mkdir()
+    mine = '{"shapes": [], "mine": 1}'
+    (tmp_path / "job" / "regions.json").write_text(mine)
+    scaffold(tmp_path / "p.png", tmp_path / "job", detect=False)
+    assert json.loads((tmp_path / "job" / "regions.json").read_text()) == json.loads(mine)
+
+
+def test_the_printer_resume_warns_that_idle_steppers_let_go():
+    """A printer resume never homes; Marlin's idle stepper timeout (120 s by default) may have
+    left X/Y unpowered during the stop, which the resume section did not say."""
+    resume = _section("## Sending G-code")
+    at = resume.index("Printers resume only with")
+    passage = resume[at:at + 1200]
+    for needle in ("DEFAULT_STEPPER_DEACTIVE_TIME", "120 s by default", "`M18`/`M84 S<seconds>`",
+                   "after a longer stop", "prints offset"):
+        assert needle in passage, needle
