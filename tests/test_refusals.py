@@ -252,3 +252,17 @@ def test_a_circle_of_radius_zero_is_refused(tmp_path, rim):
     root = job(tmp_path, BASE + '[regions.dot]\ntype = "frontal"\non = "floor"\n',
                [poly("dot", [[300, 200], rim], "circle")])
     refuse(root, "regions.json", "('dot'): a circle whose rim point is its centre (radius 0)")
+
+
+def test_missing_label_map(tmp_path):
+    """It said only "regions.png: file not found", not which key of job.toml named it."""
+    toml = BASE.replace('labelme = "regions.json"', 'labels = "regions.png"')
+    refuse(job(tmp_path, toml), "regions.png: label map not found: the one job.toml's "
+           "`segmentation.labels` key names")
+
+
+def test_a_line_end_point_far_out_is_named_by_its_own_index(tmp_path):
+    """The refusal named the whole line (lines[1]); the second end point is the one wrong."""
+    toml = BASE.replace("[400, 150]]]", "[4e9, 150]]]")
+    refuse(job(tmp_path, toml), "job.toml", "'perspective.lines[1][1]' is a point 4e+09 px away,"
+           " beyond ±1e+06 px")

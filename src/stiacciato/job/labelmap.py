@@ -11,6 +11,9 @@ from ..files import read_image
 from .model import RegionSpec
 
 
+LABELS_MISSING = "label map not found: the one job.toml's `segmentation.labels` key names"
+
+
 def read(path: Path, specs: dict[str, RegionSpec], size: tuple[int, int]
          ) -> tuple[np.ndarray, tuple[str, ...]]:
     """Return (labels 1..k, names) with names taken from the region tables that claim a value."""
@@ -23,7 +26,7 @@ def read(path: Path, specs: dict[str, RegionSpec], size: tuple[int, int]
         raise StiacciatoError("a label map must be lossless (PNG): JPEG or WebP compression "
                               "blurs every boundary into stray values that are no region's",
                               file=path)
-    raw = read_image(path)
+    raw = read_image(path, missing=LABELS_MISSING)
     width, height = size
     if raw.shape[:2] != (height, width):
         raise StiacciatoError(f"label map is {raw.shape[1]}x{raw.shape[0]} but the image is "
