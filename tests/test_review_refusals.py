@@ -74,7 +74,7 @@ def test_a_perspective_line_point_far_beyond_any_picture(tmp_path):
                         "[[599, 249.5], [400, 150]]]")
     root = job(tmp_path, toml)
     for command in ("check", "build"):
-        refused(run(command, root), "job.toml: 'perspective.lines[0]' has a point 1e+300 px "
+        refused(run(command, root), "job.toml: 'perspective.lines[0][0]' is a point 1e+300 px "
                 "away, beyond ±1e+06 px")
     no_out(root)
     # a line drawn past the frame, as a painting's edges run on, is fine

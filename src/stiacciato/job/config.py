@@ -216,10 +216,11 @@ def _segment(v: Any, key: str, fail) -> Segment:
         raise fail(f"'{key}' must be a line [[x1, y1], [x2, y2]], not {v!r}")
     # the end point's own index: "lines[1] must be a point" sent the reader to a whole line
     p1, p2 = _point(v[0], f"{key}[0]", fail), _point(v[1], f"{key}[1]", fail)
-    far = max(abs(c) for c in p1 + p2)
-    if far > MAX_COORD:   # [[1e300, 1e300], ...] overflowed the line's cross product to NaN
-        raise fail(f"'{key}' has a point {far:.3g} px away, beyond ±{MAX_COORD:.0e} px: not a "
-                   "position in the picture")
+    for j, p in enumerate((p1, p2)):
+        far = max(abs(c) for c in p)
+        if far > MAX_COORD:   # [[1e300, 1e300], ...] overflowed the line's cross product to NaN
+            raise fail(f"'{key}[{j}]' is a point {far:.3g} px away, beyond ±{MAX_COORD:.0e} px: "
+                       "not a position in the picture")
     if p1 == p2:
         raise fail(f"'{key}' has two equal end points: not a line")
     return (p1, p2)
