@@ -15,7 +15,8 @@ EMERGENCY_PARSER has no M0/M1 (`echo:Unknown command: "M0"`, then `ok`): the str
 pauses by itself, an M400 first so that the moves before it have run. The printer's display
 is obeyed as OctoPrint obeys it: `//action:cancel` stops the print, `//action:pause` holds the
 stream until `//action:resume`, `//action:paused` (the firmware pausing itself) until
-`//action:resumed`, and `//action:disconnect` or `//action:poweroff` (killed) stop it.
+`//action:resumed` or, that word lost, the printer's next `ok` (its own pause runs no line), and
+`//action:disconnect` or `//action:poweroff` (killed) stop it.
 """
 
 from __future__ import annotations
@@ -359,8 +360,9 @@ class MarlinStreamer(Streamer):
         self._on_echo(flow, msg)
 
     def _on_action(self, flow: _Flow, msg: str, what: str) -> None:
-        """`//action:…`: the printer's display asks the host to cancel, disconnect (both stop
-        the job), pause or resume (the stream held back meanwhile)."""
+        """`//action:…`: the printer's display asks the host to cancel, disconnect or says it
+        was killed (poweroff: all three stop the job), pause or resume (the stream held back
+        meanwhile); `paused`/`resumed` are the firmware's own pause."""
         self.messages.append(msg)
         if what == "cancel":
             raise _Stop("the printer cancelled the print from its display "
@@ -411,7 +413,7 @@ class MarlinStreamer(Streamer):
 
     def _on_ok(self, flow: _Flow, msg: str, now: float) -> None:
         """`ok` (temperatures maybe on it): the oldest line out is acknowledged, unless the ok
-        is the one that follows a Resend."""
+        is the one that follows a Resend; one during a pause the firmware ran itself ends it."""
         flow.timeouts = 0
         temps = parse_temperatures(msg)
         if temps:
