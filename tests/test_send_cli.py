@@ -131,7 +131,8 @@ def test_refusals_are_one_line_exit_2(tmp_path):
         ([str(nc), "--port", "sim://grbl", "--protocol", "tinyg"], "unknown protocol 'tinyg'"),
         ([str(report), "--port", "sim://grbl"], "report.json: no line starts with a G or M command"),
         ([str(report), "--port", "sim://marlin"], "no line starts with a G or M command"),
-        ([str(nc), "--port", "/dev/ttyUSB9"], "which protocol?"),
+        ([str(nc), "--port", "/dev/ttyUSB9"], "which protocol? give --protocol grbl|marlin "
+         "or the machine's --profile"),
         ([str(nc), "--port", "sim://cnc"], "unknown emulator"),
         ([str(nc), "--port", "sim://grbl", "--resume"], "no journal"),
         ([str(nc), "--port", "sim://grbl", "--profile", "no-such-machine"], "no profile"),

@@ -40,7 +40,8 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
               on_warning: Callable[[str], None] | None = None) -> SendResult:
     """Stream the G-code file at `path` to `port` and return how it went.
 
-    protocol/baud default from `profile`'s [serial] table (or from a sim:// port); `journal`
+    protocol/baud default from `profile`'s [serial] table (or from a sim:// port, then the
+    profile's kind: a printer speaks Marlin, a mill GRBL); `journal`
     is a path, None for `<file>.journal` beside the G-code (`<file>.sim.journal` for a sim://
     dry run, which must not touch the real machine's), or False for none. `resume` picks
     up after the journal's last complete line (printers also need `printer_resume=True`).
@@ -50,8 +51,10 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
     At a program pause (M0 on GRBL, M0/M1 on Marlin) `on_pause(Pause)` is called while the
     machine waits: True resumes it, False stops the job safely. A file with pauses to run and
     no `on_pause` is refused before the port is opened: nobody could resume it. A GRBL job
-    that stopped on an alarm that loses the position (hard limit, reset in motion) resumes
-    only with `rehomed`: the operator says the machine was homed or the tool zeroed again.
+    that stopped on an alarm that loses the position (hard limit, reset in motion), or whose
+    board restarted since the stop (its banner as the port opens, or a machine position of
+    0,0,0 where the journal had it elsewhere), resumes only with `rehomed`: the operator says
+    the machine was homed or the tool zeroed again.
     `controls` is polled as a GRBL job runs for override bytes to send (feed, rapids, spindle);
     Marlin has no realtime overrides, so it is not asked. `on_warning(text)` gets each
     warning as it arises (those known before the first line goes out, such as a printer
@@ -64,8 +67,8 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
     protocol = pick_protocol(protocol, prof, port)
     if protocol is None:
         check_machine(prof, None, port)        # an export-only profile is refused as such
-        raise StiacciatoError("which protocol? give --protocol grbl|marlin or a --profile with a "
-                              "[serial] table")
+        raise StiacciatoError("which protocol? give --protocol grbl|marlin or the machine's "
+                              "--profile (a mill speaks grbl, a printer marlin)")
     protocol = protocol.lower()
     if protocol not in PROTOCOLS:
         raise StiacciatoError(f"unknown protocol '{protocol}' (grbl or marlin)")
