@@ -481,6 +481,22 @@ def test_a_firmware_pause_whose_resumed_was_lost_ends_at_the_printer_s_next_ok(t
         "//action:resumed was not seen): printing on"]
 
 
+def test_a_firmware_pause_without_keep_alives_is_waited_out_not_a_printer_gone_silent(tmp_path):
+    # The line sent on the ok before `//action:paused` waits in the paused printer's queue;
+    # a Marlin without HOST_KEEPALIVE says nothing until the operator has changed the
+    # filament. Its ordinary timeout ran out meanwhile: probes, then 'the printer stopped
+    # answering' and the heaters off in the middle of the filament change. Waited on the
+    # long timeout, as an M0 without keep-alives is; the print ends, every line once.
+    lines = printer_lines(300)
+    emu = marlin(keepalive_s=1e6, faults=Faults(firmware_pause_after=101))
+    res, stop = run_or_give_up(emu, write(tmp_path, lines, "p.gcode"), "marlin", 60.0,
+                               options={"timeout_s": 0.1, "max_timeouts": 2})
+    assert stop is None, stop
+    assert emu.lcd_pause_rx == marlin_frame(101, expected(lines, "marlin")[100])   # no probe
+    assert _file_cmds(emu) == expected(lines, "marlin")
+    assert emu.executed_n[1:] == list(range(1, 301))
+
+
 @pytest.mark.parametrize("action, reason", [
     ("disconnect", "the printer asked the host to disconnect (//action:disconnect)"),
     ("poweroff", "the printer was killed (//action:poweroff, Marlin's ACTION_ON_KILL: it "

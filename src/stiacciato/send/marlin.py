@@ -375,11 +375,17 @@ class MarlinStreamer(Streamer):
                         "ACTION_ON_KILL: it halted)", self._acked_line, kind="killed")
         if what in ("pause", "paused") and not flow.lcd_paused:
             flow.lcd_paused = what
+            if what == "paused":
+                # its own pause runs no line: the one out waits for the operator, and a printer
+                # without keep-alives says nothing meanwhile, as at M0 (the long timeout)
+                flow.deadline = time.monotonic() + self.long_timeout
             self.warn(f"the printer {_PAUSED_BY[what]} ({msg.strip()}): nothing more "
                       "is sent until it resumes")
             self.progress.message = f"paused: the printer {_PAUSED_BY[what]}"
             self._emit(force=True)
         elif what in ("resume", "resumed") and flow.lcd_paused:
+            if flow.lcd_paused == "paused":
+                flow.deadline = self._deadline_for(flow.inflight[0] if flow.inflight else None)
             flow.lcd_paused = None
             self.progress.message = None
 
