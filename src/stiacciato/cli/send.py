@@ -259,8 +259,9 @@ def _auto_resume(told: bool, real_port: bool) -> PauseFn:
               help="at a program pause (M0) show its message and go on by itself; without it "
                    "you are asked on the terminal, and with no terminal the file is refused")
 @click.option("--rehomed", is_flag=True, help="resume after a GRBL alarm that lost the position "
-              "(hard limit, reset in motion, GRBL falling silent mid-job): the machine has "
-              "been homed or the tool zeroed again since")
+              "(hard limit, reset in motion, GRBL falling silent mid-job) or on a board that "
+              "restarted since the stop: the machine has been homed or the tool zeroed again "
+              "since")
 @click.option("-q", "--quiet", is_flag=True, help="no progress display; only the summary")
 def command(file: Path, port: str, protocol: str | None, baud: int | None, profile: str | None,
             resume: bool, printer_resume: bool, check: bool, journal: Path | None,
