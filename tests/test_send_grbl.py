@@ -536,6 +536,27 @@ def test_a_resume_on_a_board_reset_while_nobody_listened_needs_rehomed(tmp_path)
     assert stop is None and res.completed
 
 
+def test_a_zero_machine_position_is_a_restart_only_past_half_a_millimetre_on_every_axis():
+    """reset_since_stop's figures, exactly: 0,0,0 now (to a micron, each axis) where the journal
+    had the tool more than STOP_FAR_MM (0.5 mm) from 0 on some axis; at 0.5 mm or nearer the
+    stop may have ended at machine zero by chance. A banner on open says so whatever the
+    positions; no position known, nothing is said."""
+    from stiacciato.send.grbl_messages import STOP_FAR_MM, reset_since_stop
+
+    assert STOP_FAR_MM == 0.5
+    zero = (0.0, 0.0, 0.0)
+    assert reset_since_stop(False, zero, (0.5, 0.0, -0.5)) is None
+    why = reset_since_stop(False, zero, (0.0, 0.501, 0.0))
+    assert why is not None and "journal last had it at X0 Y0.501 Z0:" in why
+    assert reset_since_stop(False, zero, (0.0, 0.0, -2.0)) is not None
+    # any axis away from 0 now is a machine that kept its count
+    assert reset_since_stop(False, (0.0, 0.0, 0.002), (10.0, 10.0, -1.0)) is None
+    assert reset_since_stop(False, (1e-7, 0.0, 0.0), (10.0, 10.0, -1.0)) is not None
+    assert reset_since_stop(False, None, (10.0, 10.0, -1.0)) is None
+    assert reset_since_stop(False, zero, None) is None
+    assert reset_since_stop(True, None, None).startswith("GRBL restarted when the port opened")
+
+
 def test_a_nul_byte_before_an_ok_is_line_noise_not_a_lost_ok(tmp_path):
     # `\x00ok` (OctoPrint #1770, Prusa-Firmware #2686): read as a message, the count went one
     # ok behind and the job stopped at the next sync, "a line was lost on the wire"
