@@ -557,6 +557,20 @@ def test_a_zero_machine_position_is_a_restart_only_past_half_a_millimetre_on_eve
     assert reset_since_stop(True, None, None).startswith("GRBL restarted when the port opened")
 
 
+def test_the_machine_position_of_a_wpos_report_adds_the_last_work_offset():
+    """$10=0 reports WPos: the machine position is WPos + WCO (the offset last reported, 0
+    before one); MPos is taken as it is, and a report with neither gives none."""
+    from stiacciato.send.grbl_messages import Status, machine_position
+
+    assert machine_position(Status("Idle", wpos=(1.0, 2.0, -3.0)), (10.0, 20.0, -5.0)) \
+        == (11.0, 22.0, -8.0)
+    assert machine_position(Status("Idle", wpos=(1.0, 2.0, -3.0)), None) == (1.0, 2.0, -3.0)
+    assert machine_position(Status("Idle", mpos=(4.0, 5.0, 6.0)), (10.0, 20.0, -5.0)) \
+        == (4.0, 5.0, 6.0)
+    assert machine_position(Status("Idle"), (1.0, 1.0, 1.0)) is None
+    assert machine_position(None, None) is None
+
+
 def test_a_nul_byte_before_an_ok_is_line_noise_not_a_lost_ok(tmp_path):
     # `\x00ok` (OctoPrint #1770, Prusa-Firmware #2686): read as a message, the count went one
     # ok behind and the job stopped at the next sync, "a line was lost on the wire"
