@@ -215,3 +215,18 @@ def test_a_resumed_run_killed_before_any_progress_still_resumes_after_the_same_l
     j.start(file="a.nc", sha256="x", protocol="grbl", lines=30, resume_from=10)
     j.close()
     assert jr.read(tmp_path / "b.journal").complete == 10
+
+
+def test_every_record_carries_the_machine_position_so_a_killed_sender_s_journal_has_it(tmp_path):
+    """GRBL's `mpos` goes in the ack records too, not only the final stop: a sender killed
+    mid-job (SIGKILL, the PC losing power) writes no stop, and its journal must still have
+    where the tool was for the restart-since-stop check."""
+    j = jr.Journal(tmp_path / "a.journal", flush_s=0.0)
+    j.start(protocol="grbl", resume_from=None)
+    j.mpos = (12.5, 3.0, -0.5)
+    j.ack(5, complete=2)
+    j._fh.close()                                      # killed: no stop record
+    recs = [json.loads(x) for x in (tmp_path / "a.journal").read_text().splitlines()]
+    assert [r["kind"] for r in recs] == ["start", "ack"] and recs[1]["mpos"] == [12.5, 3.0, -0.5]
+    assert jr.read(tmp_path / "a.journal").mpos == (12.5, 3.0, -0.5)
+
