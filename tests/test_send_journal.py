@@ -230,3 +230,27 @@ def test_every_record_carries_the_machine_position_so_a_killed_sender_s_journal_
     assert [r["kind"] for r in recs] == ["start", "ack"] and recs[1]["mpos"] == [12.5, 3.0, -0.5]
     assert jr.read(tmp_path / "a.journal").mpos == (12.5, 3.0, -0.5)
 
+
+def test_a_position_doubt_lasts_until_the_next_run_starts_and_a_bad_mpos_is_ignored(tmp_path):
+    """A refused resume's `position_doubt` holds for every later try, until a run starts (the
+    operator re-homed and resumed with --rehomed): that run's stop is judged on its own. An
+    mpos that is not numbers (a hand-edited journal) leaves the last good one."""
+    p = tmp_path / "d.journal"
+    j = jr.Journal(p, flush_s=0.0)
+    j.start(protocol="grbl", resume_from=None)
+    j.mpos = (10.0, 0.0, -1.0)
+    j.ack(40, complete=30)
+    j.event("lost", reason="cable")
+    j.event("position_doubt", reason="restarted")
+    j.close()
+    assert jr.read(p).doubt == "restarted"
+    with open(p, "a") as fh:
+        fh.write(json.dumps({"kind": "ack", "complete": 30, "mpos": [1, "x", 2]}) + "\n")
+    assert jr.read(p).mpos == (10.0, 0.0, -1.0)
+    j = jr.Journal(p, flush_s=0.0)
+    j.start(protocol="grbl", resume_from=30)
+    j.ack(45, complete=35)
+    j.event("stop", reason="error:20")
+    j.close()
+    st = jr.read(p)
+    assert st.doubt is None and st.complete == 35 and st.stop_reason == "error:20"
