@@ -5,6 +5,8 @@ from __future__ import annotations
 import threading
 import time
 
+import pytest
+
 from stiacciato.send import Cancel
 from stiacciato.send import journal as jr
 
@@ -89,18 +91,21 @@ def test_a_stop_while_the_door_parks_waits_for_it_and_keeps_the_position(tmp_pat
     assert emu.state == "Door" and emu.door_phase == "parked"   # still ajar after the reset
 
 
-def test_a_stop_as_the_door_restores_holds_the_cycle_it_resumed(tmp_path):
+@pytest.mark.parametrize("park_s, options", [(0.3, {}), (1.5, {"hold_wait_s": 0.5})])
+def test_a_stop_as_the_door_restores_holds_the_cycle_it_resumed(tmp_path, park_s, options):
     """Ctrl-C while the closed door restores from parking (Door:3, `~` pressed): the feed hold
     is ignored, and GRBL then runs on cutting. The stop waited for a hold that was never
-    made and reset in the cut (ALARM:3). It now sends the hold again once a report says Run."""
+    made and reset in the cut (ALARM:3). It now sends the hold again once a report says Run.
+    A restore longer than `hold_wait` (1.5 s here) is waited out, as Door:2 is: a reset in it
+    is ALARM:3 too."""
     lines = cnc_lines(400)
     path = write(tmp_path, lines)
-    emu = grbl(speed=2.0, park_s=0.3, faults=Faults(door_after=20, door_close_s=0.1))
+    emu = grbl(speed=2.0, park_s=park_s, faults=Faults(door_after=20, door_close_s=0.1))
     cancel = Cancel()
     at_cancel: list[int] = []
     _when(emu, lambda e: e.door_phase == "parked" and not e.door_open,
           lambda: _press_then(emu, cancel, at_cancel))
-    _, stop = run(emu, path, "grbl", cancel=cancel)
+    _, stop = run(emu, path, "grbl", cancel=cancel, options=options)
     _clean_stop(emu, path, stop)
     assert "door-resumed" in emu.events
     wire = bytes(emu.received).replace(b"?", b"")
