@@ -435,6 +435,32 @@ def test_a_ctrl_c_waits_out_a_slow_deceleration_before_the_reset(tmp_path):
     assert _tail_after_cancel(emu).replace(b"?", b"") == b"!\x18M5\n"
 
 
+@pytest.mark.parametrize("decel_s, alarm", [(30.0, True), (0.0, False)])
+def test_the_emulator_s_reset_in_a_decelerating_hold_is_alarm_3(decel_s, alarm):
+    """The emulator's side of the Hold:1 wait: a feed hold decelerating (Hold:1) still moves,
+    so a reset then is ALARM:3 and alarm; at rest (Hold:0) the reset keeps the position. The
+    sender's test only shows no alarm came, which an emulator that never raised one would
+    pass too. Bytes straight to the emulator."""
+    emu = grbl(speed=20.0, decel_s=decel_s)
+    try:
+        with emu._lock:
+            for b in b"G1X50F600\n":
+                emu.on_byte(b)
+        end = time.monotonic() + 10.0
+        while time.monotonic() < end:
+            with emu._lock:
+                if emu.state == "Run":
+                    break
+            time.sleep(0.002)
+        with emu._lock:
+            emu.on_byte(0x21)
+            assert emu._status().startswith("<Hold:1|" if alarm else "<Hold:0|")
+            emu.on_byte(0x18)
+            assert (emu.state == "Alarm") is alarm       # ALARM:3 raised, $X or $H to unlock
+    finally:
+        emu.stop()
+
+
 def test_nothing_is_sent_behind_a_block_that_writes_eeprom(tmp_path):
     # G10 L2/L20, G28.1 and G30.1 write EEPROM with the AVR's interrupts off: every byte that
     # reaches GRBL meanwhile is lost, and a line that loses bytes can still parse as another
