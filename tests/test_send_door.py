@@ -48,12 +48,8 @@ def test_the_emulator_s_door_parks_waits_and_resumes_only_closed():
     is ignored in the door state. Status bytes straight to the emulator."""
     emu = grbl(speed=20.0, park_s=0.05)
     try:
+        _door_opens_in_a_cut(emu)
         with emu._lock:
-            for b in b"G1X50F600\n":
-                emu.on_byte(b)
-        _wait(emu, lambda e: e.state == "Run")
-        with emu._lock:
-            emu.open_door()
             assert emu._status().startswith("<Door:2|")
         _wait(emu, lambda e: e.door_phase == "parked")
         with emu._lock:
@@ -69,6 +65,16 @@ def test_the_emulator_s_door_parks_waits_and_resumes_only_closed():
         assert "door-resumed" in emu.events
     finally:
         emu.stop()
+
+
+def _door_opens_in_a_cut(emu) -> None:
+    """A 50 mm cut starts, and the door opens in it (straight to the emulator)."""
+    with emu._lock:
+        for b in b"G1X50F600\n":
+            emu.on_byte(b)
+    _wait(emu, lambda e: e.state == "Run")
+    with emu._lock:
+        emu.open_door()
 
 
 def _wait(emu, pred) -> None:
@@ -161,3 +167,22 @@ def test_the_resume_key_at_a_closed_door_runs_through_the_door_states(tmp_path):
     wire = bytes(emu.received).replace(b"?", b"")
     assert wire.replace(b"~", b"") == b"$I\n" + b"".join(x.encode() + b"\n"
                                                         for x in expected(lines, "grbl"))
+
+
+def test_the_emulator_s_reset_while_the_door_parks_is_alarm_3_and_parked_is_not():
+    """The emulator's side of the sender's Door:2 wait: parking is motion, so a reset then
+    throws ALARM:3 (alarm); parked (Door:1) the reset keeps the position, and GRBL's startup
+    check puts the machine in the door state again, the door still ajar. The sender's tests
+    only show no alarm came, which an emulator that never raised one would pass too."""
+    for park_s, alarm in ((30.0, True), (0.05, False)):
+        emu = grbl(speed=20.0, park_s=park_s)
+        try:
+            _door_opens_in_a_cut(emu)
+            if not alarm:
+                _wait(emu, lambda e: e.door_phase == "parked")
+            with emu._lock:
+                assert emu._status().startswith("<Door:2|" if alarm else "<Door:1|")
+                emu.on_byte(0x18)
+                assert emu.state == ("Alarm" if alarm else "Door"), park_s
+        finally:
+            emu.stop()
