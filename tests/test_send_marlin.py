@@ -455,10 +455,12 @@ def test_a_pause_the_firmware_ran_itself_holds_the_stream_until_it_says_resumed(
     assert emu.lcd_pause_rx == n101
     assert _file_cmds(emu) == expected(lines, "marlin")
     assert emu.executed_n[1:] == list(range(1, 301))
-    assert [w for w in res.warnings if "//action:paused" in w] == [
+    assert [w for w in res.warnings if "paused" in w or "resumed" in w] == [
         "the printer paused itself (//action:paused): nothing more is sent until it resumes"]
     assert [m for m in res.messages if m.startswith("//action:")] == [
         "//action:paused", "//action:resumed"]                 # the firmware's own words
+    # the `resumed` itself ended the pause: the lost-resumed fallback (the next ok) and its
+    # warning were not needed
 
 
 def test_a_firmware_pause_whose_resumed_was_lost_ends_at_the_printer_s_next_ok(tmp_path):
