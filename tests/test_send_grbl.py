@@ -527,7 +527,9 @@ def test_a_resume_on_a_board_that_restarted_as_the_port_opened_needs_rehomed(tmp
     with pytest.raises(StiacciatoError, match=r"GRBL restarted when the port opened, so its "
                        r"machine position now counts from where the tool stands \(where the "
                        r"job stopped, not the origin\), and a resume would cut in the wrong "
-                       r"place.*--home.*--rehomed"):
+                       r"place.*--home.*--rehomed; so that a lost link keeps the position "
+                       r"next time, keep the board from resetting on open \(`stty -F PORT "
+                       r"-hupcl`"):
         run(again, path, "grbl", resume=True)
     assert again.events.count("boot") == 1
     assert bytes(again.received).replace(b"?", b"") == b"$I\n"     # the handshake only

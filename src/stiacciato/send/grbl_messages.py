@@ -215,9 +215,9 @@ def reset_since_stop(restarted: bool, now: tuple[float, ...] | None,
 
 
 # how not to lose the zero between connections, for moved_zero's refusals and warnings
-KEEP_ZERO = ("keep the board from resetting on open (`stty -F PORT -hupcl` once it is up; "
-             "dtr = false in the profile, or --no-dtr, where the driver allows it), or home it "
-             "(`stiacciato jog --home`), then zero again")
+KEEP_OPEN = ("keep the board from resetting on open (`stty -F PORT -hupcl` once it is up; "
+             "dtr = false in the profile, or --no-dtr, where the driver allows it)")
+KEEP_ZERO = KEEP_OPEN + ", or home it (`stiacciato jog --home`), then zero again"
 
 
 def code_of(msg: str) -> int:

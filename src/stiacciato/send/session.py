@@ -20,7 +20,7 @@ from ..errors import StiacciatoError
 from . import gcode, journal as _journal, resume as _resume
 from .common import Cancel, Controls, PauseFn, ProgressFn, SendResult, SendStopped
 from .grbl import GrblStreamer, position_doubt
-from .grbl_messages import reset_since_stop
+from .grbl_messages import KEEP_OPEN, reset_since_stop
 from .link import Link, open_link, parse_sim, serial_defaults
 from .marlin import MarlinStreamer
 
@@ -203,9 +203,11 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
                     doubt = _journal.Journal(jpath)
                     doubt.event("position_doubt", reason=why)
                     doubt.close()
+                sim = port.startswith("sim://")
                 raise _rehome(why + ("; the emulator keeps power with ?reset_on_open=0"
-                                     if port.startswith("sim://") and streamer.restarted
-                                     else ""), jpath)
+                                     if sim and streamer.restarted else ""), jpath,
+                              then=f"; so that a lost link keeps the position next time, "
+                                   f"{KEEP_OPEN}" if streamer.restarted and not sim else "")
         checked = False
         if check and protocol == "grbl":
             streamer.check()
@@ -233,13 +235,14 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
             restore()
 
 
-def _rehome(why: str, jpath: Path | None) -> StiacciatoError:
-    """The refusal of a GRBL resume whose machine position is in doubt, `why`."""
+def _rehome(why: str, jpath: Path | None, then: str = "") -> StiacciatoError:
+    """The refusal of a GRBL resume whose machine position is in doubt, `why` (`then`: how to
+    keep it from happening again)."""
     return StiacciatoError(
         f"{why}, and a resume would cut in the wrong place: home it "
         "(`stiacciato jog --port PORT --home`; the work zero is kept relative to "
         "home) or, without switches, zero the tool again at a known point, then "
-        "resume with --rehomed", file=jpath)
+        f"resume with --rehomed{then}", file=jpath)
 
 
 def pick_protocol(protocol: str | None, prof: _profiles.Profile | None, port: str) -> str | None:
