@@ -14,8 +14,8 @@ from stiacciato.send.gcode import marlin_checksum, marlin_frame
 from stiacciato.send.emulate import MarlinEmulator
 from stiacciato.send.marlin import parse_temperatures
 
-from test_send_support import (Faults, expected, marlin, printer_lines, run, run_or_give_up,
-                               write)
+from test_send_support import (Faults, expected, marlin, marlin_again, printer_lines, run,
+                               run_or_give_up, write)
 
 
 def _file_cmds(emu) -> list[str]:
@@ -198,13 +198,14 @@ def test_printer_resume_needs_the_flag_and_never_homes(tmp_path):
         send_file(path, marlin(reset_on_open=False).port, "marlin", resume=True,
                   printer_resume=True)
     # sent again from the start, it is a new job: a stop in it can be resumed again
-    _, stop3 = run(marlin(faults=Faults(vanish_after=400)), path, "marlin")
+    emu3 = marlin(faults=Faults(vanish_after=400))
+    _, stop3 = run(emu3, path, "marlin")
     assert stop3 is not None
     state = jr.read(path.with_name("p.gcode.journal"))
     assert not state.position_lost
     c = state.complete
     # and a board that kept power and position (no reset on opening) resumes it
-    emu2 = marlin(reset_on_open=False)
+    emu2 = marlin_again(emu3)
     res2, stop2 = run(emu2, path, "marlin", resume=True, printer_resume=True)
     assert stop2 is None, stop2
     rest = expected(lines[c:], "marlin")
@@ -337,7 +338,8 @@ def test_a_dry_run_never_touches_the_real_printers_journal(tmp_path):
     # the position as lost, so the real print could never be resumed.
     lines = printer_lines(600)
     path = write(tmp_path, lines, "p.gcode")
-    _, stop = run(marlin(faults=Faults(vanish_after=300)), path, "marlin")
+    first = marlin(faults=Faults(vanish_after=300))
+    _, stop = run(first, path, "marlin")
     assert stop is not None
     real = path.with_name("p.gcode.journal")
     before = real.read_bytes()
@@ -348,8 +350,7 @@ def test_a_dry_run_never_touches_the_real_printers_journal(tmp_path):
     assert real.read_bytes() == before
     state = jr.read(real)
     assert not state.finished and not state.position_lost and state.complete > 0
-    res2, stop2 = run(marlin(reset_on_open=False), path, "marlin", resume=True,
-                      printer_resume=True)
+    res2, stop2 = run(marlin_again(first), path, "marlin", resume=True, printer_resume=True)
     assert stop2 is None, stop2
     assert res2.resumed_from == state.complete
 
@@ -612,3 +613,85 @@ def test_the_wait_behind_a_long_command_s_ok_draws_no_probe(tmp_path):
     assert bytes(emu.received) == b"N0 M110 N0*125\n" + b"".join(
         marlin_frame(i, t) for i, t in enumerate(expected(lines, "marlin"), 1))
     assert not res.warnings, res.warnings
+
+
+def _vanished_print(tmp_path):
+    """A print whose port vanished with the nozzle well above the bed: its path, the printer."""
+    path = write(tmp_path, printer_lines(600), "p.gcode")
+    first = marlin(faults=Faults(vanish_after=450))
+    _, stop = run(first, path, "marlin")
+    assert stop is not None and "--i-know-printer-resume" in str(stop)
+    assert first.pos[2] > 0.5
+    return path, first
+
+
+def test_a_printer_restarted_while_nobody_listened_is_never_resumed(tmp_path):
+    """The port vanished, and the printer was reset or power-cycled meanwhile; the new
+    connection does not reset it, so no `start` comes. It woke at 0,0,0, unhomed, and the
+    resume (which never homes) travelled back from there: offset, or into the part. Only M114
+    tells, asked before anything moves: 0,0,0 where the file had the nozzle above 0.5 mm."""
+    from stiacciato.send import gcode as gc
+    from stiacciato.send.gcode import modal_state_at
+
+    path, first = _vanished_print(tmp_path)
+    c = jr.read(path.with_name("p.gcode.journal")).complete
+    x, y, z = modal_state_at(gc.load(path, "marlin"), c).file_pos()
+    assert z > 0.5
+    cold = marlin_again(first)
+    cold.power_cycle()
+    with pytest.raises(StiacciatoError, match=rf"^.*p\.gcode: the printer reports X0 Y0 Z0 "
+                       rf"where the file had the nozzle at X{x:g} Y{y:g} Z{z:g} when the print "
+                       r"stopped: the printer restarted since the stop \(reset or power-cycled "
+                       r"while nobody listened, its 'start' unseen\), so its position is lost; "
+                       r"this print cannot be resumed$"):
+        run(cold, path, "marlin", resume=True, printer_resume=True)
+    assert bytes(cold.received) == b"N0 M110 N0*125\nM114\n"     # nothing moved, nothing heated
+    assert cold.executed == ["M110 N0", "M114"]
+    st = jr.read(path.with_name("p.gcode.journal"))
+    assert st.position_lost and not st.finished and st.complete == c
+    # journalled: a second try is refused before the port opens, whatever the printer says now
+    later = marlin_again(first)
+    with pytest.raises(StiacciatoError, match=r"the printer restarted since the stop \(an "
+                       r"earlier resume found it at 0,0,0\) and lost its position: this print "
+                       r"cannot be resumed"):
+        run(later, path, "marlin", resume=True, printer_resume=True)
+    assert bytes(later.received) == b""
+
+
+def test_a_printer_that_kept_power_resumes_after_its_position_is_asked(tmp_path):
+    """The same stop on a printer that kept power: M114 says where the nozzle stands (not
+    0,0,0), and the resume goes on, numbered from N1 as before (the M114 is unnumbered)."""
+    from stiacciato.send import gcode as gc
+    from stiacciato.send.resume import printer_preamble
+
+    path, first = _vanished_print(tmp_path)
+    c = jr.read(path.with_name("p.gcode.journal")).complete
+    kept = marlin_again(first)
+    res, stop = run(kept, path, "marlin", resume=True, printer_resume=True)
+    assert stop is None and res.completed and res.resumed_from == c
+    pre = printer_preamble(gc.load(path, "marlin"), c)
+    assert bytes(kept.received).startswith(b"N0 M110 N0*125\nM114\n"
+                                           + marlin_frame(1, pre[0].text)
+                                           + marlin_frame(2, pre[1].text))
+    assert kept.executed[:2] == ["M110 N0", "M114"]
+    assert not jr.read(path.with_name("p.gcode.journal")).position_lost
+
+
+def test_a_printer_at_zero_is_a_restart_only_if_the_stop_was_above_half_a_millimetre(tmp_path):
+    """printer_restarted's figures, exactly: M114 within 5 µm of 0 on every axis, where the
+    file had the nozzle above RESTART_FAR_MM (0.5 mm) at the stop line; at 0.5 mm or below
+    (the first layer) it may stand at Z 0 by chance, and any axis away from 0 kept its count."""
+    from stiacciato.send import gcode as gc
+    from stiacciato.send.resume import POWER_ON_MM, RESTART_FAR_MM, printer_restarted
+
+    assert (RESTART_FAR_MM, POWER_ON_MM) == (0.5, 0.005)
+    prog = gc.load(write(tmp_path, ["G28", "G90", "G1 X10 Y20 Z0.5 F600", "G1 X11",
+                                    "G1 Z0.501", "G1 X12"], "z.gcode"), "marlin")
+    zero = (0.0, 0.0, 0.0)
+    assert printer_restarted(zero, prog, 4) is None                 # Z 0.5
+    why = printer_restarted(zero, prog, 6)
+    assert why is not None and "the nozzle at X12 Y20 Z0.501 when" in why
+    assert printer_restarted((0.004, -0.005, 0.0), prog, 6) is not None
+    assert printer_restarted((0.0, 0.0, 0.006), prog, 6) is None
+    assert printer_restarted((12.0, 20.0, 0.5), prog, 6) is None
+    assert printer_restarted(None, prog, 6) is None

@@ -105,6 +105,18 @@ def marlin(**kw: Any) -> MarlinEmulator:
     return emu
 
 
+def marlin_again(prev: MarlinEmulator, **kw: Any) -> MarlinEmulator:
+    """The printer `prev` met again over a new connection, as a resume needs it: power kept and
+    no reset on open, so the nozzle and heaters are where the last connection left them (a new
+    emulator wakes at 0,0,0, as a printer that restarted does)."""
+    emu = marlin(reset_on_open=False, **kw)
+    with emu._lock:
+        emu.pos = list(prev.pos)
+        emu.relative, emu.feed = prev.relative, prev.feed
+        emu.temp, emu.target = dict(prev.temp), dict(prev.target)
+    return emu
+
+
 # a mill's job whose first cut is its line 7: lines 1-6 are its header (modes, spindle, retract)
 HEADER_THEN_CUT = ["G21 G90", "M5", "G0 Z5", "M3 S12000", "G4 P0.1", "G0 X1 Y1", "G1 Z-1 F100",
                    "X5", "G0 Z5", "M5", "M30"]

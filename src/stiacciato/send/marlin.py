@@ -39,6 +39,8 @@ HISTORY = 200                  # lines kept for resend requests (the brief asks 
 MAX_SAME_RESEND = 10           # identical resend requests before giving up
 ACK_MARGIN = 2
 PLANNER_BLOCKS = 16            # Marlin's BLOCK_BUFFER_SIZE: acked moves that may not have run
+_NUM = r"\s*(-?\d+(?:\.\d+)?)"
+_M114 = re.compile(rf"^X:{_NUM}\s+Y:{_NUM}\s+Z:{_NUM}")    # M114's report, before E and Count
 _RESEND = re.compile(r"^(?:Resend|rs)[:\s]\s*N?(\d+)", re.IGNORECASE)
 _TEMP = re.compile(r"\b([TB]\d?):\s*(-?\d+(?:\.\d+)?)\s*/\s*(-?\d+(?:\.\d+)?)")
 # the keep-alive probe after a silence, and the temperature poll: not lines of the file
@@ -188,6 +190,27 @@ class MarlinStreamer(Streamer):
             raise StiacciatoError(f"no Marlin printer answered on {self.link.name} "
                                   "(no 'start' greeting and no 'ok' to M110)")
         self.next_n = 1
+
+    def position(self) -> tuple[float, float, float] | None:
+        """Where the printer says the nozzle is (M114's X/Y/Z), asked before a resume moves
+        anything: a printer restarted while nobody listened wakes at 0,0,0. Unnumbered, as the
+        stop's lines are, so the line numbers the stream goes on with are untouched; None if no
+        position came with its `ok` (a garbled M114 is an unknown command)."""
+        self._write(b"M114\n")
+        end = time.monotonic() + self.timeout
+        pos = None
+        while time.monotonic() < end:
+            msg = self.link.get(0.05)
+            if msg is None:
+                continue
+            m = _M114.match(msg.strip())
+            if m:
+                pos = (float(m.group(1)), float(m.group(2)), float(m.group(3)))
+            elif msg.startswith("ok"):
+                return pos
+            else:
+                self._note(msg)
+        return None
 
     def _read_until_ok(self, timeout: float) -> bool:
         end = time.monotonic() + timeout

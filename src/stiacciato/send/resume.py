@@ -15,6 +15,8 @@ from .gcode import GcodeFile, Line, ModalState, modal_state_at, words
 
 SOFTEN_C = 180.0             # a print resume lifts the nozzle once it is this warm
 SLOW_PLUNGE_MM_MIN = 100.0   # the restart plunge when no profile gives the tool's
+RESTART_FAR_MM = 0.5         # a print stopped higher than this is not at Z 0 by chance
+POWER_ON_MM = 0.005          # M114 prints 2 decimals: within 5 µm of 0 is Marlin's power-on 0
 
 
 def _fmt(v: float) -> str:
@@ -114,6 +116,28 @@ def printer_preamble(program: GcodeFile, after_line: int, lift_mm: float = 2.0) 
     if st.distance == "G91":
         out.append("G91")
     return [Line(0, t) for t in out]
+
+
+def printer_restarted(now: tuple[float, float, float] | None, program: GcodeFile,
+                      after_line: int) -> str | None:
+    """Why a printer met again for a resume has lost the position of the stop, or None.
+
+    A restart as the port opens shows as its `start`; one while nobody listened (reset or
+    power-cycled after the port vanished, then opened without a reset) says nothing, but
+    Marlin wakes with its position at 0,0,0, unhomed. The file says where the nozzle stood at
+    the stop: above RESTART_FAR_MM it cannot be at Z 0, so a printer reporting 0,0,0 there
+    restarted (a resume, which never homes, would print from a position it no longer has)."""
+    if now is None or any(abs(v) > POWER_ON_MM for v in now):
+        return None
+    st = modal_state_at(program, after_line)
+    x, y, z = st.file_pos()
+    if z is None or z * st.mm_per_unit <= RESTART_FAR_MM:
+        return None
+    at = " ".join(f"{a}{_fmt(v)}" for a, v in zip("XYZ", (x, y, z)) if v is not None)
+    return (f"the printer reports X0 Y0 Z0 where the file had the nozzle at {at} when the "
+            "print stopped: the printer restarted since the stop (reset or power-cycled while "
+            "nobody listened, its 'start' unseen), so its position is lost; this print cannot "
+            "be resumed")
 
 
 PRINTER_RESUME_WARNING = (

@@ -127,6 +127,8 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
         if state.position_lost and floor > 0:
             how = ("was killed in the middle of the print (its steppers let go, and only a "
                    "reset brings it back)" if "killed" in state.lost_why else
+                   "restarted since the stop (an earlier resume found it at 0,0,0)"
+                   if "since the stop" in state.lost_why else
                    "restarted (in the middle of the print, or when an earlier resume opened "
                    "the port)")
             raise StiacciatoError(f"the printer {how} and lost its position: this print "
@@ -192,6 +194,17 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
                 "port without the reset (--no-dtr, or `stty -F PORT -hupcl` while the board is "
                 "up" + ("; the emulator keeps it with ?reset_on_open=0" if port.startswith("sim://")
                         else "") + ")", file=program.path)
+        if resume and floor > 0 and protocol == "marlin" and not port.startswith("sim://"):
+            # a restart while nobody listened: no `start`, but the printer woke at 0,0,0 (a dry
+            # run's emulator is a new printer at 0 each time: only its restart is told)
+            why = _resume.printer_restarted(streamer.position(), program, floor)
+            if why:
+                if jpath is not None:      # for good, as a restart on open is
+                    lost = _journal.Journal(jpath)
+                    lost.event("position_lost", reason="the printer restarted since the stop "
+                               "(it reported 0,0,0)")
+                    lost.close()
+                raise StiacciatoError(why, file=program.path)
         if resume and floor > 0 and protocol == "grbl" and not rehomed:
             # a dry run's emulator is a new board at 0 each time: only its restart is told
             now = None if port.startswith("sim://") else streamer.machine_pos

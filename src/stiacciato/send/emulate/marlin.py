@@ -75,7 +75,6 @@ class MarlinEmulator(Emulator):
         self.events: list[str] = []              # what happened off the wire (a lost word)
         self._lcd_pause_from = 0
         self.temp = {"T": ROOM_C, "B": ROOM_C}
-        self.target = {"T": 0.0, "B": 0.0}
         self._buf = bytearray()
         self._reset_state()
 
@@ -88,7 +87,8 @@ class MarlinEmulator(Emulator):
         self.user_until: float | None = None    # its P/S time, if it has one
         self.next_keepalive = 0.0
         self.next_temp_report = 0.0
-        self.pos = [0.0, 0.0, 0.0]
+        self.pos = [0.0, 0.0, 0.0]            # unhomed: Marlin counts from where it woke
+        self.target = {"T": 0.0, "B": 0.0}    # heaters off (the heat itself takes time to go)
         self.feed = 1500.0
         self.relative = False
         self._buf = bytearray()
@@ -99,6 +99,14 @@ class MarlinEmulator(Emulator):
         self._reset_state()
         for line in GREETING:
             self.emit(line)
+
+    def power_cycle(self) -> None:
+        """Reset or power-cycled while no host listened (after the port vanished): the board
+        starts again at 0,0,0, heaters off, and its `start` reaches nobody, so the next
+        connection, opened without a reset, hears nothing of it."""
+        with self._lock:
+            self._reset_state()
+            self.events.append("power cycle")
 
     # -- receiving ---------------------------------------------------------------------------
     def on_byte(self, b: int) -> None:
