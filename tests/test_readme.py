@@ -105,3 +105,13 @@ def test_the_printer_resume_warns_that_idle_steppers_let_go():
     for needle in ("DEFAULT_STEPPER_DEACTIVE_TIME", "120 s by default", "`M18`/`M84 S<seconds>`",
                    "after a longer stop", "prints offset"):
         assert needle in passage, needle
+
+
+def test_the_readmes_date_their_history_rather_than_name_work_sessions():
+    """"Until this stop" or "the last stop's figures" refer to work sessions no reader saw; a
+    figure carries the date it was measured, a behaviour is stated as it is."""
+    for path in (README, README.parent / "jobs" / "README.md"):
+        text = re.sub(r"\s+", " ", path.read_text(encoding="utf-8"))
+        found = re.findall(r"[^.]{0,40}\b(?:this|last|previous|earlier) stops?\b[^.]{0,20}",
+                           text, flags=re.IGNORECASE)
+        assert found == [], (path.name, found)
