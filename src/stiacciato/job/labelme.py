@@ -88,7 +88,7 @@ def parse(data: Any, path: Path) -> Annotation:
             raise StiacciatoError(f"{where} ('{label}'): a {stype} needs "
                                   f"{'at least ' if stype == 'polygon' else ''}{need} points",
                                   file=path)
-        if stype == "circle" and np.rint(np.hypot(*(pts[1] - pts[0]))) == 0:   # as rasterise rounds
+        if stype == "circle" and circle_radius_px(pts) == 0:   # as rasterise rounds
             raise StiacciatoError(f"{where} ('{label}'): a circle whose rim point is its centre "
                                   "(radius 0): a click that slipped?", file=path)
         shapes.append(Shape(label, stype, pts, dict(flags), i))
@@ -125,12 +125,17 @@ def _points(v: Any, where: str, path: Path) -> np.ndarray:
     return pts
 
 
+def circle_radius_px(points: np.ndarray) -> int:
+    """The radius `rasterise` paints a circle (centre, rim point) with: rounded, ties to even."""
+    return int(np.rint(np.hypot(*(points[1] - points[0]))))
+
+
 def _extent(s: Shape) -> tuple[int, int, int, int]:
     """The pixel box (x0, y0, x1, y1) `rasterise` can paint the shape in: vertices rounded as
     it rounds them, a circle's centre +- its rounded radius."""
     pts = np.rint(s.points)
     if s.shape_type == "circle":
-        r = float(np.rint(np.hypot(*(s.points[1] - s.points[0]))))
+        r = circle_radius_px(s.points)
         pts = np.array([pts[0] - r, pts[0] + r])
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     return int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])
@@ -143,19 +148,19 @@ def outside_warnings(shapes: tuple[Shape, ...], size: tuple[int, int], path: Pat
     shape pasted from another image's file, a mistyped coordinate). A label with no shape
     inside is a refusal (no visible pixel) where the build reaches it, not a warning."""
     width, height = size
-    out_of: dict[str, list[Shape]] = {}
+    out_of: dict[str, list[tuple[Shape, tuple[int, int, int, int]]]] = {}
     inside: set[str] = set()
     for s in shapes:
-        x0, y0, x1, y1 = _extent(s)
+        box = x0, y0, x1, y1 = _extent(s)
         if x1 < 0 or y1 < 0 or x0 > width - 1 or y0 > height - 1:
-            out_of.setdefault(s.label, []).append(s)
+            out_of.setdefault(s.label, []).append((s, box))
         else:
             inside.add(s.label)
     return [f"{path.name}: shape {s.index} ('{s.label}') lies wholly outside the {width}x"
             f"{height} picture (x {x0}..{x1}, y {y0}..{y1}) and paints nothing; region "
             f"'{s.label}' is its other shapes: drawn on another image, or a mistyped coordinate?"
             for label, found in out_of.items() if label in inside
-            for s in found for x0, y0, x1, y1 in [_extent(s)]]
+            for s, (x0, y0, x1, y1) in found]
 
 
 def rasterise(shapes: tuple[Shape, ...], size: tuple[int, int]) -> tuple[np.ndarray, tuple[str, ...]]:
@@ -181,8 +186,6 @@ def rasterise(shapes: tuple[Shape, ...], size: tuple[int, int]) -> tuple[np.ndar
             cv2.rectangle(labels, (int(min(x0, x1)), int(min(y0, y1))),
                           (int(max(x0, x1)), int(max(y0, y1))), value, thickness=-1)
         else:  # circle: centre, point on the rim
-            centre = s.points[0]
-            radius = float(np.hypot(*(s.points[1] - centre)))
-            cv2.circle(labels, (int(pts[0, 0]), int(pts[0, 1])), int(np.rint(radius)),
+            cv2.circle(labels, (int(pts[0, 0]), int(pts[0, 1])), circle_radius_px(s.points),
                        value, thickness=-1)
     return labels, tuple(names)
