@@ -133,6 +133,16 @@ class Journal:
                     self._broke(err)
 
 
+
+def note(path: str | Path, kind: str, reason: str) -> None:
+    """One record appended outside a run: a resume's refusal kept for good (`position_lost`,
+    `position_doubt`), so that a second try is refused before the port opens."""
+    jr = Journal(path)
+    try:
+        jr.event(kind, reason=reason)
+    finally:
+        jr.close()
+
 @dataclass
 class JournalState:
     path: Path

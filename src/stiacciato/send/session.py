@@ -180,43 +180,37 @@ def send_file(path: str | Path, port: str, protocol: str | None = None, baud: in
                 warnings.append("Marlin has no check mode; --check was ignored")
         streamer.on_warning = on_warning
         streamer.handshake()
+        sim = port.startswith("sim://")   # a dry run: each connection is a new emulator at 0
         if resume and floor > 0 and getattr(streamer, "rebooted", False):
             # for good: a second try would open the port without the reset and go on from a
             # position the board no longer has
             if jpath is not None:
-                lost = _journal.Journal(jpath)
-                lost.event("position_lost", reason="the printer restarted when the port opened")
-                lost.close()
+                _journal.note(jpath, "position_lost", "the printer restarted when the port opened")
             raise StiacciatoError(
                 "cannot resume the print: the printer restarted when the port opened (most "
                 "boards reset then), so it has lost its position, and homing would crash the "
                 "nozzle into the part; this print cannot be resumed. For the next one, open the "
                 "port without the reset (--no-dtr, or `stty -F PORT -hupcl` while the board is "
-                "up" + ("; the emulator keeps it with ?reset_on_open=0" if port.startswith("sim://")
-                        else "") + ")", file=program.path)
-        if resume and floor > 0 and protocol == "marlin" and not port.startswith("sim://"):
+                "up" + ("; the emulator keeps it with ?reset_on_open=0" if sim else "") + ")",
+                file=program.path)
+        if resume and floor > 0 and protocol == "marlin" and not sim:
             # a restart while nobody listened: no `start`, but the printer woke at 0,0,0 (a dry
             # run's emulator is a new printer at 0 each time: only its restart is told)
             why = _resume.printer_restarted(streamer.position(), program, floor)
             if why:
                 if jpath is not None:      # for good, as a restart on open is
-                    lost = _journal.Journal(jpath)
-                    lost.event("position_lost", reason="the printer restarted since the stop "
-                               "(it reported 0,0,0)")
-                    lost.close()
+                    _journal.note(jpath, "position_lost",
+                                  "the printer restarted since the stop (it reported 0,0,0)")
                 raise StiacciatoError(why, file=program.path)
         if resume and floor > 0 and protocol == "grbl" and not rehomed:
             # a dry run's emulator is a new board at 0 each time: only its restart is told
-            now = None if port.startswith("sim://") else streamer.machine_pos
+            now = None if sim else streamer.machine_pos
             why = reset_since_stop(streamer.restarted, now, state.mpos)
             if why:
                 # for good: a second try may open it without a reset (a dry run's next
                 # emulator is another board: its hint, reset_on_open=0, must work)
-                if jpath is not None and not port.startswith("sim://"):
-                    doubt = _journal.Journal(jpath)
-                    doubt.event("position_doubt", reason=why)
-                    doubt.close()
-                sim = port.startswith("sim://")
+                if jpath is not None and not sim:
+                    _journal.note(jpath, "position_doubt", why)
                 raise _rehome(why + ("; the emulator keeps power with ?reset_on_open=0"
                                      if sim and streamer.restarted else ""), jpath,
                               then=f"; so that a lost link keeps the position next time, "
