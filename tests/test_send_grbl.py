@@ -766,3 +766,28 @@ def test_only_a_hard_limit_or_a_reset_in_motion_loses_the_position(code, lost):
     why = position_doubt(f"GRBL ALARM:{code}: the machine stopped")
     assert (why == f"the job stopped on GRBL ALARM:{code}, after which the machine's position "
             "is likely lost") if lost else why is None
+
+
+def test_a_stop_s_reset_reads_up_to_the_banner_and_keeps_the_alarm_before_it():
+    """The reset's wait took the alarm before the banner but never the banner itself (its
+    predicate was false for every line that was not an alarm), so each stop and Ctrl-C read
+    on for the whole boot_wait, swallowing what came after the banner."""
+    from stiacciato.send.grbl import GrblStreamer, _Stop
+
+    class Said:                              # a link that says these lines, then nothing
+        def __init__(self, lines):
+            self.lines, self.written = list(lines), b""
+
+        def write(self, data):
+            self.written += data
+
+        def get(self, timeout):
+            return self.lines.pop(0) if self.lines else None
+
+    link = Said(["ALARM:3", "", "Grbl 1.1h ['$' for help]", "[MSG:'$H'|'$X' to unlock]"])
+    s = GrblStreamer(link, None, boot_wait_s=60.0)
+    stop = _Stop("interrupted", 7)
+    s._reset(stop)
+    assert link.written == b"\x18"
+    assert stop.reason == "interrupted; the reset raised GRBL ALARM:3"
+    assert link.lines == ["[MSG:'$H'|'$X' to unlock]"]      # read no further than the banner

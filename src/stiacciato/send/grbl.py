@@ -786,9 +786,14 @@ class GrblStreamer(Streamer):
         moved, the position is lost) joins the stop's reason, journalled, so a resume asks
         --rehomed."""
         alarms: list[str] = []
+
+        def banner(m: str) -> bool:            # GRBL says ALARM:3 before its banner
+            if m.startswith("ALARM:"):
+                alarms.append(m)
+            return is_banner(m)
+
         self._write(RESET)
-        self._wait_for(lambda m: (m.startswith("ALARM:") and alarms.append(m)) is None
-                       and is_banner(m), self.boot_wait)
+        self._wait_for(banner, self.boot_wait)
         if alarms:
             stop.reason += f"; the reset raised GRBL {alarms[0]}"
 
