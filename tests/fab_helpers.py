@@ -57,3 +57,14 @@ def grooves(widths: tuple[int, ...], depths: tuple[float, ...], mm: float = 0.1,
         where.append(slice(c, c + w))
         c += w + gap
     return relief(z, mm, float(z.min())), where
+
+
+def disk_rects(disk: np.ndarray) -> list[tuple[int, int]]:
+    """A centred disk kernel as the union of rectangles (half-height, half-width), one per
+    distinct row half-width s: the rows where the disk is at least 2s+1 wide. Exact, since
+    row widths never grow away from the centre. (`tools.disk_rects` until the flat morphology
+    went row by row; test_fab_exact's reference uses it now.)"""
+    w = disk.shape[0] // 2
+    span = (disk.sum(axis=1).astype(int) - 1) // 2
+    dist = np.abs(np.arange(-w, w + 1))
+    return [(int(dist[span >= s].max()), int(s)) for s in sorted(set(span.tolist())) if s >= 0]

@@ -10,7 +10,7 @@ import pytest
 
 from stiacciato.fab import toolpath, tools
 from stiacciato.fab.tools import BIG, Rings, padded, profile_mm, rings, tip_footprint
-from fab_helpers import tool
+from fab_helpers import disk_rects, tool
 
 
 
@@ -154,7 +154,7 @@ def old_flat_morph(src, disk, dilate):
     """`tools._flat_morph` before: the disk as rectangles, each an OpenCV dilation (erosion)
     of the whole image."""
     acc = None
-    for h, s in tools.disk_rects(disk):
+    for h, s in disk_rects(disk):
         kernel = np.ones((2 * h + 1, 2 * s + 1), np.uint8)
         if dilate:
             d = cv2.dilate(src, kernel, borderType=cv2.BORDER_REPLICATE)

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from stiacciato.fab.tools import BIG, compensate, disk_rects, rings, sweep
-from fab_helpers import tool
+from stiacciato.fab.tools import BIG, compensate, rings, sweep
+from fab_helpers import disk_rects, tool
 
 MM = 0.1
 

@@ -145,16 +145,6 @@ def _tips(surface: np.ndarray, tool: Tool, mm_per_px: float, rows: np.ndarray,
 BAND_ROWS = 64  # rows per band: the working set of all rings stays in cache (2-3x faster)
 
 
-def disk_rects(disk: np.ndarray) -> list[tuple[int, int]]:
-    """A centred disk kernel as the union of rectangles (half-height, half-width), one per
-    distinct row half-width s: the rows where the disk is at least 2s+1 wide. Exact, since
-    row widths never grow away from the centre."""
-    w = disk.shape[0] // 2
-    span = (disk.sum(axis=1).astype(int) - 1) // 2
-    dist = np.abs(np.arange(-w, w + 1))
-    return [(int(dist[span >= s].max()), int(s)) for s in sorted(set(span.tolist())) if s >= 0]
-
-
 FLAT_BAND_ROWS = 128   # a flat tool's bands: its halo is two radii of rows (88 for 6 mm)
 
 
@@ -162,10 +152,11 @@ def _flat_morph(src: np.ndarray, disk: np.ndarray, dilate: bool) -> np.ndarray:
     """A flat tool's disk, row by row: each disk row dy spans |dx| <= a(dy), so the max (min)
     over it is the row-window max of half-width a(dy) read dy rows away. The windows grow one
     column a side at a time (two ops each) and every disk row adds one op, band by band: about
-    4 w ops a pixel, where the disk as rectangles (`disk_rects`, 26 of them for a 6 mm end
-    mill at 0.067 mm a pixel) ran each separably at 2 h + 2 s + 2. The image is padded as
-    OpenCV's borders are (edges repeated for a dilation, BIG round an erosion), so every
-    output reads the same pixels as the disk kernel did: the same value, to the bit."""
+    4 w ops a pixel, where the disk as rectangles (26 of them for a 6 mm end mill at 0.067 mm
+    a pixel; tests/test_fab_exact.py keeps that as its reference) ran each separably at
+    2 h + 2 s + 2. The image is padded as OpenCV's borders are (edges repeated for a dilation,
+    BIG round an erosion), so every output reads the same pixels as the disk kernel did: the
+    same value, to the bit."""
     w = disk.shape[0] // 2
     half = ((disk.sum(axis=1).astype(int) - 1) // 2).tolist()   # a(dy), row i = dy + w
     rows, cols = src.shape
