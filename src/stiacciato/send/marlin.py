@@ -24,6 +24,7 @@ from __future__ import annotations
 import re
 import time
 from collections import OrderedDict, deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import NoReturn
 
@@ -196,27 +197,26 @@ class MarlinStreamer(Streamer):
         anything: a printer restarted while nobody listened wakes at 0,0,0. Unnumbered, as the
         stop's lines are, so the line numbers the stream goes on with are untouched; None if no
         position came with its `ok` (a garbled M114 is an unknown command)."""
-        self._write(b"M114\n")
-        end = time.monotonic() + self.timeout
-        pos = None
-        while time.monotonic() < end:
-            msg = self.link.get(0.05)
-            if msg is None:
-                continue
+        found: list[tuple[float, float, float]] = []
+
+        def report(msg: str) -> bool:
             m = _M114.match(msg.strip())
             if m:
-                pos = (float(m.group(1)), float(m.group(2)), float(m.group(3)))
-            elif msg.startswith("ok"):
-                return pos
-            else:
-                self._note(msg)
-        return None
+                found.append((float(m.group(1)), float(m.group(2)), float(m.group(3))))
+            return m is not None
 
-    def _read_until_ok(self, timeout: float) -> bool:
+        self._write(b"M114\n")
+        return found[-1] if self._read_until_ok(self.timeout, report) and found else None
+
+    def _read_until_ok(self, timeout: float, take: Callable[[str], bool] | None = None) -> bool:
+        """Read until an `ok` (True) or `timeout` (False); each other line goes to `take`, and
+        what it does not take is noted as any message is."""
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             msg = self.link.get(0.05)
             if msg is None:
+                continue
+            if take is not None and take(msg):
                 continue
             if msg.startswith("ok"):
                 return True
